@@ -1,0 +1,6 @@
+"""QueST and VQ-BeT skill-token policies for LeRobot. Importing this package registers them."""
+
+from lerobot_quest import envs, optim  # noqa: F401  (registers env and scheduler types)
+from lerobot_quest.policies.quest import QuestConfig
+
+__all__ = ["QuestConfig"]

@@ -1,0 +1,50 @@
+"""Writing LeRobotDataset v3.0 safely: build in a temporary folder beside the target, move it in when complete."""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+Frame = dict[str, np.ndarray | str]
+
+
+@contextmanager
+def atomic_dataset_dir(root: Path, overwrite: bool = False) -> Iterator[Path]:
+    """Yield a fresh temporary path; on success it replaces `root`, on any error nothing is left behind."""
+    root = Path(root)
+    if root.exists() and not overwrite:
+        raise FileExistsError(f"dataset root {root} already exists; pass --overwrite=true to replace it")
+    root.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{root.name}.tmp-", dir=root.parent))
+    target = staging / "dataset"  # LeRobotDataset.create wants a path that does not exist yet
+    try:
+        yield target
+        if root.exists():
+            shutil.rmtree(root)
+        target.rename(root)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def write_dataset(root: Path, repo_id: str, fps: int, features: dict, episodes: Iterable[list[Frame]],
+                  overwrite: bool = False, robot_type: str | None = None) -> LeRobotDataset:
+    """Write episodes (lists of frames with a 'task' string) and return the finished dataset, loaded from disk."""
+    with atomic_dataset_dir(root, overwrite) as staging:
+        dataset = LeRobotDataset.create(repo_id=repo_id, fps=fps, features=features, root=staging,
+                                        robot_type=robot_type, use_videos=False, image_writer_threads=0)
+        n_episodes = 0
+        for episode in episodes:
+            for frame in episode:
+                dataset.add_frame(frame)
+            dataset.save_episode()
+            n_episodes += 1
+        dataset.finalize()
+        if n_episodes == 0:
+            raise RuntimeError(f"no episodes were recorded for {repo_id}; nothing written to {root}")
+    return LeRobotDataset(repo_id, root=root)

@@ -1,0 +1,5 @@
+"""Env configs LeRobot lacks, registered for `--env.type=...` on import."""
+
+from lerobot_quest.envs.metaworld import MetaWorldStateEnvConfig
+
+__all__ = ["MetaWorldStateEnvConfig"]

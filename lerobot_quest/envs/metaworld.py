@@ -1,0 +1,164 @@
+"""State-based MetaWorld for `lerobot-train` / `lerobot-eval` (`--env.type=metaworld_state`).
+
+LeRobot's own `metaworld` env renders 480x480 pixels on every step, which is slow on a CPU. This one
+returns MetaWorld's 39-d state (`environment_state`) and the hand position + gripper (`agent_pos`), with
+pixels from the `corner2` camera optional, and offers the task's scripted expert for demonstrations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE
+
+OBS_TYPES = ("state", "pixels_state")
+STATE_DIM, AGENT_POS_DIM, ACTION_DIM = 39, 4, 4
+
+
+def task_description(task: str) -> str:
+    """The natural-language description LeRobot's MetaWorld env reports (and datasets store) for a task."""
+    from lerobot.envs.metaworld import TASK_DESCRIPTIONS
+
+    return TASK_DESCRIPTIONS.get(task, task)
+
+
+def expert_policy(task: str):
+    """MetaWorld's scripted expert for `task` (`get_action(state) -> action`)."""
+    from lerobot.envs.metaworld import TASK_POLICY_MAPPING
+
+    if task not in TASK_POLICY_MAPPING:
+        raise ValueError(f"no scripted MetaWorld expert for task {task!r}")
+    return TASK_POLICY_MAPPING[task]()
+
+
+class MetaWorldStateEnv(gym.Env):
+    """One MetaWorld task; object and goal positions are drawn from the reset seed."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 80}
+
+    def __init__(self, task: str, obs_type: str = "state", episode_length: int = 200, image_size: int = 128,
+                 camera_name: str = "corner2"):
+        super().__init__()
+        if obs_type not in OBS_TYPES:
+            raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
+        import metaworld
+        from metaworld.env_dict import ALL_V3_ENVIRONMENTS
+
+        if task not in ALL_V3_ENVIRONMENTS:
+            raise ValueError(f"env.task: unknown MetaWorld task {task!r} (e.g. {sorted(ALL_V3_ENVIRONMENTS)[:3]})")
+        self.task = task
+        self.task_description = task_description(task)
+        self.obs_type = obs_type
+        self.image_size = image_size
+        self.camera_name = camera_name
+        self._max_episode_steps = episode_length
+        benchmark = metaworld.MT1(task, seed=0)
+        self._env = benchmark.train_classes[task](render_mode="rgb_array", camera_name=camera_name,
+                                                  width=image_size, height=image_size)
+        self._env.set_task(benchmark.train_tasks[0])
+        self._env._freeze_rand_vec = False  # new object/goal positions on every reset ...
+        self._env.seeded_rand_vec = True  # ... drawn from the reset seed
+        if obs_type == "pixels_state":
+            self._env.model.vis.quality.shadowsize = 0  # shadows dominate software-GL render time
+        self._steps = 0
+        spaces_dict = {
+            "agent_pos": spaces.Box(-np.inf, np.inf, (AGENT_POS_DIM,), np.float64),
+            "environment_state": spaces.Box(-np.inf, np.inf, (STATE_DIM,), np.float64),
+        }
+        if obs_type == "pixels_state":
+            spaces_dict["pixels"] = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+        self.observation_space = spaces.Dict(spaces_dict)
+        self.action_space = spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
+
+    def _observation(self, state: np.ndarray) -> dict[str, np.ndarray]:
+        obs = {"agent_pos": state[:AGENT_POS_DIM].astype(np.float64), "environment_state": state.astype(np.float64)}
+        if self.obs_type == "pixels_state":
+            obs["pixels"] = self.render()
+        return obs
+
+    def render(self) -> np.ndarray:
+        image = self._env.render()
+        return np.ascontiguousarray(np.flip(image, (0, 1)) if self.camera_name == "corner2" else image)
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        super().reset(seed=seed)
+        if seed is not None:
+            self._env.seed(seed)
+        state, _ = self._env.reset(seed=seed)
+        self._state = state
+        self._steps = 0
+        return self._observation(state), {"is_success": False}
+
+    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict[str, Any]]:
+        action = np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0)
+        state, reward, _, _, info = self._env.step(action)
+        self._state = state
+        self._steps += 1
+        success = bool(info.get("success", 0.0))
+        truncated = self._steps >= self._max_episode_steps and not success
+        return self._observation(state), float(reward), success, truncated, {"is_success": success,
+                                                                              "task": self.task}
+
+    @property
+    def state(self) -> np.ndarray:
+        """The raw 39-d MetaWorld state the scripted expert reads."""
+        return self._state
+
+    def close(self) -> None:
+        self._env.close()
+
+
+@EnvConfig.register_subclass("metaworld_state")
+@dataclass
+class MetaWorldStateEnvConfig(EnvConfig):
+    # One task or a comma-separated list (each becomes its own eval task), e.g. "button-press-v3,reach-v3".
+    task: str = "button-press-v3"
+    fps: int = 80
+    # Steps before an episode is cut off (MetaWorld's own limit is 500).
+    episode_length: int = 200
+    # "state": agent_pos + environment_state; "pixels_state": also a corner2 camera image.
+    obs_type: str = "state"
+    image_size: int = 128
+    camera_name: str = "corner2"
+    features: dict[str, PolicyFeature] = field(default_factory=dict)
+    features_map: dict[str, str] = field(default_factory=lambda: {
+        "action": ACTION, "agent_pos": OBS_STATE, "environment_state": OBS_ENV_STATE, "pixels": OBS_IMAGE,
+    })
+
+    def __post_init__(self) -> None:
+        if self.obs_type not in OBS_TYPES:
+            raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {self.obs_type!r}")
+        self.features = {
+            "action": PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,)),
+            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(AGENT_POS_DIM,)),
+            "environment_state": PolicyFeature(type=FeatureType.ENV, shape=(STATE_DIM,)),
+        }
+        if self.obs_type == "pixels_state":
+            self.features["pixels"] = PolicyFeature(type=FeatureType.VISUAL,
+                                                    shape=(self.image_size, self.image_size, 3))
+
+    @property
+    def tasks(self) -> list[str]:
+        tasks = [t.strip() for t in (self.task or "").split(",") if t.strip()]
+        if not tasks:
+            raise ValueError("env.task must name at least one MetaWorld task")
+        return tasks
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {"obs_type": self.obs_type, "episode_length": self.episode_length, "image_size": self.image_size,
+                "camera_name": self.camera_name}
+
+    def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
+        vector_cls = gym.vector.AsyncVectorEnv if use_async_envs and n_envs > 1 else gym.vector.SyncVectorEnv
+        envs = {}
+        for task_id, task in enumerate(self.tasks):
+            factories = [lambda task=task: MetaWorldStateEnv(task, **self.gym_kwargs) for _ in range(n_envs)]
+            envs[task_id] = vector_cls(factories, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+        return {"metaworld_state": envs}

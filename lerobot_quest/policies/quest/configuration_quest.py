@@ -1,0 +1,129 @@
+"""Configuration of the QueST policy (Mete et al. 2024): a skill tokenizer (stage 1) and a GPT prior (stage 2).
+
+Defaults are the paper's (appendix B, Tables 3-4) for LIBERO/MetaWorld; `configs/policy/` holds presets.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.configs.types import FeatureType, NormalizationMode
+from lerobot.optim.optimizers import AdamWConfig
+
+from lerobot_quest.modules.features import ACTION_KEY
+from lerobot_quest.optim import TwoStageCosineSchedulerConfig
+from lerobot_quest.tokenizers import ActionTokenizerConfig, FSQTokenizerConfig
+
+TASK_ENCODERS = ("embedding", "none")
+
+
+@PreTrainedConfig.register_subclass("quest")
+@dataclass
+class QuestConfig(PreTrainedConfig):
+    # ---- inputs / outputs ----
+    # Observation frames per prediction (the authors use 1); each frame becomes one observation token.
+    n_obs_steps: int = 1
+    # Actions executed from each predicted chunk before replanning (8 of 32 in the paper).
+    n_action_steps: int = 8
+    normalization_mapping: dict[str, NormalizationMode] = field(default_factory=lambda: {
+        "VISUAL": NormalizationMode.IDENTITY,
+        "STATE": NormalizationMode.MIN_MAX,
+        "ENV": NormalizationMode.MIN_MAX,
+        "ACTION": NormalizationMode.MIN_MAX,
+    })
+
+    # ---- stage 1: action tokenizer ----
+    # Tokenizer architecture; `--policy.tokenizer.type=fsq|...` picks one, `--policy.tokenizer.<field>` sizes it.
+    tokenizer: ActionTokenizerConfig = field(default_factory=FSQTokenizerConfig)
+    # Directory or Hub id of a trained tokenizer: it is loaded frozen and stage 1 is skipped.
+    tokenizer_path: str | None = None
+    # Optimizer steps spent on stage 1 at the start of a run (ignored with tokenizer_path or --policy.path).
+    tokenizer_steps: int = 5000
+
+    # ---- stage 2: skill prior ----
+    embed_dim: int = 384
+    n_layers: int = 6
+    n_heads: int = 6
+    dropout: float = 0.1
+    # Observation encoder: per-camera ResNet-18 stages kept, spatial-softmax keypoints, feature widths.
+    resnet_layers: int = 2
+    num_keypoints: int = 128
+    image_feature_dim: int = 256
+    low_dim_feature_dim: int = 128
+    # Random image translation (pixels) during training, the authors' +-2 px shift augmentation.
+    random_shift: int = 2
+    # "embedding": a learned vector per dataset task string (`task_names`); "none": no task token.
+    task_encoder: str = "embedding"
+    # Task strings the embedding table was built from, in order; filled from the dataset on first training.
+    task_names: list[str] = field(default_factory=list)
+
+    # ---- sampling ----
+    # Top-k sampling of each code (k=5 at temperature 1 in the paper); top_k=1 is greedy.
+    top_k: int = 5
+    temperature: float = 1.0
+
+    # ---- few-shot fine-tuning ----
+    # Weight of the L1 loss between actions decoded from sampled predicted codes and the demonstration (paper
+    # Eq. 7, 10 for LIBERO few-shot). Above 0, the tokenizer's decoder layers are fine-tuned in stage 2.
+    decoder_l1_weight: float = 0.0
+
+    # ---- optimisation (AdamW, cosine to lr * min_lr_ratio within each stage) ----
+    optimizer_lr: float = 1e-4
+    optimizer_betas: tuple[float, float] = (0.9, 0.999)
+    optimizer_weight_decay: float = 1e-4
+    optimizer_grad_clip_norm: float = 100.0
+    scheduler_min_lr_ratio: float = 0.1
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.task_encoder not in TASK_ENCODERS:
+            raise ValueError(f"policy.task_encoder must be one of {TASK_ENCODERS}, got {self.task_encoder!r}")
+        if not 1 <= self.n_action_steps <= self.tokenizer.chunk_size:
+            raise ValueError(f"policy.n_action_steps ({self.n_action_steps}) must be between 1 and "
+                             f"policy.tokenizer.chunk_size ({self.tokenizer.chunk_size})")
+        if self.n_obs_steps < 1:
+            raise ValueError(f"policy.n_obs_steps must be >= 1, got {self.n_obs_steps}")
+        if self.top_k < 1 or self.temperature <= 0:
+            raise ValueError("policy.top_k must be >= 1 and policy.temperature > 0")
+        if self.tokenizer_steps < 0:
+            raise ValueError(f"policy.tokenizer_steps must be >= 0, got {self.tokenizer_steps}")
+
+    @property
+    def trains_tokenizer(self) -> bool:
+        """Whether this run starts with stage 1: not when the tokenizer comes from a path or a checkpoint."""
+        return self.tokenizer_path is None and self.pretrained_path is None and self.tokenizer_steps > 0
+
+    @property
+    def observation_delta_indices(self) -> list[int]:
+        return list(range(1 - self.n_obs_steps, 1))
+
+    @property
+    def action_delta_indices(self) -> list[int]:
+        return list(range(self.tokenizer.chunk_size))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(lr=self.optimizer_lr, betas=self.optimizer_betas,
+                           weight_decay=self.optimizer_weight_decay, grad_clip_norm=self.optimizer_grad_clip_norm)
+
+    def get_scheduler_preset(self) -> TwoStageCosineSchedulerConfig:
+        return TwoStageCosineSchedulerConfig(stage1_steps=self.tokenizer_steps if self.trains_tokenizer else 0,
+                                             min_lr_ratio=self.scheduler_min_lr_ratio)
+
+    def validate_features(self) -> None:
+        if self.output_features is None or ACTION_KEY not in self.output_features:
+            raise ValueError("quest needs an 'action' feature in the dataset (none found among its features)")
+        if not any(ft.type in (FeatureType.VISUAL, FeatureType.STATE, FeatureType.ENV)
+                   for ft in (self.input_features or {}).values()):
+            raise ValueError("quest needs at least one observation feature: observation.image, "
+                             "observation.images.*, observation.state or observation.environment_state")
+        action_dim = self.output_features[ACTION_KEY].shape[0]
+        if self.tokenizer.action_dim is None:
+            self.tokenizer.action_dim = action_dim
+        elif self.tokenizer.action_dim != action_dim:
+            raise ValueError(f"policy.tokenizer.action_dim ({self.tokenizer.action_dim}) does not match the "
+                             f"dataset's action dimension ({action_dim})")

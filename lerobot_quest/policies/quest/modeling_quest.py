@@ -1,0 +1,210 @@
+"""QueST policy: stage 1 trains the skill tokenizer, stage 2 an autoregressive GPT prior over its codes.
+
+Sequence seen by the prior: [task token?, observation token x n_obs_steps, <start>, z_1 .. z_(n-1)], trained
+with cross-entropy on z_1 .. z_n, where z are the frozen tokenizer's codes of the next `chunk_size` actions.
+Both stages run inside one `lerobot-train` run; the step counter that decides the stage is a buffer, so it is
+saved in every checkpoint and `--resume=true` continues in the right stage.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import torch
+import torch.nn.functional as F
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.policies.utils import populate_queues
+from torch import Tensor, nn
+
+from lerobot_quest.modules.features import ACTION_KEY, check_finite
+from lerobot_quest.modules.observation import ObservationEncoder
+from lerobot_quest.modules.task import TaskEmbedding
+from lerobot_quest.modules.transformer import KVCaches, Transformer
+from lerobot_quest.policies.quest.configuration_quest import QuestConfig
+from lerobot_quest.tokenizers import ActionTokenizer, make_tokenizer
+from lerobot_quest.tokenizers.pretrained import load_frozen_tokenizer
+
+
+class SkillPrior(nn.Module):
+    """Decoder-only GPT over [context tokens, <start>, codes]; samples codes with a KV cache."""
+
+    def __init__(self, codebook_size: int, n_codes: int, context_len: int, dim: int, n_layers: int,
+                 n_heads: int, dropout: float):
+        super().__init__()
+        self.codebook_size, self.n_codes, self.context_len = codebook_size, n_codes, context_len
+        self.code_embedding = nn.Embedding(codebook_size + 1, dim)  # last row: <start>
+        self.position = nn.Parameter(torch.randn(1, context_len + n_codes, dim) * 0.02)
+        self.embedding_dropout = nn.Dropout(dropout)
+        self.transformer = Transformer(dim, n_heads, n_layers, dropout, final_norm=True)
+        self.head = nn.Linear(dim, codebook_size)
+
+    def _start(self, batch_size: int) -> Tensor:
+        return self.code_embedding.weight[self.codebook_size].expand(batch_size, 1, -1)
+
+    def forward(self, context: Tensor, codes: Tensor) -> Tensor:
+        """Teacher-forced logits (B, n_codes, codebook_size) for the codes given the context."""
+        tokens = torch.cat([self._start(codes.shape[0]), self.code_embedding(codes[:, :-1])], dim=1)
+        x = torch.cat([context, tokens], dim=1)
+        h = self.transformer(self.embedding_dropout(x + self.position[:, : x.shape[1]]))
+        return self.head(h[:, self.context_len:])
+
+    @torch.no_grad()
+    def sample(self, context: Tensor, top_k: int, temperature: float) -> Tensor:
+        caches = KVCaches.empty(len(self.transformer.blocks))
+        x = torch.cat([context, self._start(context.shape[0])], dim=1)
+        h = self.transformer(x + self.position[:, : x.shape[1]], caches=caches)[:, -1]
+        codes = []
+        for i in range(self.n_codes):
+            logits = self.head(h) / temperature
+            values, indices = logits.topk(min(top_k, self.codebook_size), dim=-1)
+            choice = torch.multinomial(values.softmax(dim=-1), 1)
+            codes.append(indices.gather(-1, choice))
+            if i + 1 < self.n_codes:
+                position = self.context_len + 1 + i
+                x = self.code_embedding(codes[-1]) + self.position[:, position: position + 1]
+                h = self.transformer(x, caches=caches)[:, -1]
+        return torch.cat(codes, dim=1)
+
+
+class QuestPolicy(PreTrainedPolicy):
+    config_class = QuestConfig
+    name = "quest"
+
+    def __init__(self, config: QuestConfig, dataset_meta=None, **kwargs):
+        super().__init__(config)
+        config.validate_features()
+        if config.task_encoder == "embedding" and not config.task_names and dataset_meta is not None:
+            config.task_names = _dataset_tasks(dataset_meta)
+        frozen = None
+        if config.tokenizer_path is not None and config.pretrained_path is None:
+            frozen = load_frozen_tokenizer(config.tokenizer_path, config.tokenizer)
+            config.tokenizer = frozen.config
+        self.tokenizer: ActionTokenizer = make_tokenizer(config.tokenizer)
+        if frozen is not None:
+            self.tokenizer.load_state_dict(frozen.state_dict())
+        self.observation_encoder = ObservationEncoder(
+            config.input_features, config.embed_dim, config.image_feature_dim, config.low_dim_feature_dim,
+            config.resnet_layers, config.num_keypoints, config.random_shift)
+        self.task_embedding = (TaskEmbedding(config.task_names, config.embed_dim)
+                               if config.task_encoder == "embedding" else None)
+        context_len = config.n_obs_steps + (self.task_embedding is not None)
+        self.prior = SkillPrior(self.tokenizer.codebook_size, self.tokenizer.tokens_per_chunk, context_len,
+                                config.embed_dim, config.n_layers, config.n_heads, config.dropout)
+        # Optimizer steps taken so far in this policy's life; decides the training stage and is checkpointed.
+        self.register_buffer("training_step", torch.zeros((), dtype=torch.long))
+        self.reset()
+
+    @classmethod
+    def from_pretrained(cls, *args, dataset_meta=None, **kwargs):
+        """Load a checkpoint; when fine-tuning on a dataset with new task strings, add embedding rows for them."""
+        policy = super().from_pretrained(*args, dataset_meta=dataset_meta, **kwargs)
+        if dataset_meta is not None and policy.task_embedding is not None:
+            policy.task_embedding.extend(_dataset_tasks(dataset_meta))
+            policy.config.task_names = list(policy.task_embedding.index)
+        return policy
+
+    # ---- training ------------------------------------------------------------------------------------
+
+    @property
+    def in_tokenizer_stage(self) -> bool:
+        return self.config.tokenizer_path is None and int(self.training_step) < self.config.tokenizer_steps
+
+    def get_optim_params(self):
+        return self.parameters()
+
+    def update(self) -> None:
+        """Called by lerobot-train after every optimizer step."""
+        self.training_step += 1
+
+    def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
+        if ACTION_KEY not in batch:
+            raise KeyError("quest.forward needs batch['action'] (the dataset has no 'action' feature?)")
+        check_finite(batch, [ACTION_KEY, *self.observation_encoder.keys])
+        actions, action_is_pad = batch[ACTION_KEY], batch.get("action_is_pad")
+        if self.in_tokenizer_stage:
+            self.tokenizer.requires_grad_(True)
+            loss, metrics = self.tokenizer.compute_loss(actions, action_is_pad)
+            return loss, {"stage": 1, **metrics}
+
+        self.tokenizer.eval()
+        self.tokenizer.requires_grad_(False)
+        with torch.no_grad():
+            codes = self.tokenizer.encode(actions)
+        logits = self.prior(self._context(batch), codes)
+        token_valid = self._valid_tokens(action_is_pad, codes)
+        ce = F.cross_entropy(logits.flatten(0, 1), codes.flatten(), reduction="none").view_as(codes)
+        loss = (ce * token_valid).sum() / token_valid.sum().clamp(min=1)
+        metrics = {"stage": 2, "prior_ce": loss.item(),
+                   "code_accuracy": ((logits.argmax(-1) == codes).float() * token_valid).sum().item()
+                   / token_valid.sum().clamp(min=1).item()}
+        if self.config.decoder_l1_weight > 0:
+            l1 = self._decoder_finetune_l1(logits, actions, action_is_pad)
+            loss = loss + self.config.decoder_l1_weight * l1
+            metrics["decoder_l1"] = l1.item()
+        return loss, metrics
+
+    def _valid_tokens(self, action_is_pad: Tensor | None, codes: Tensor) -> Tensor:
+        """A code counts unless its whole block of actions lies past the end of the episode."""
+        if action_is_pad is None:
+            return torch.ones_like(codes, dtype=torch.float32)
+        block = self.tokenizer.chunk_size // self.tokenizer.tokens_per_chunk
+        starts = torch.arange(0, self.tokenizer.tokens_per_chunk, device=codes.device) * block
+        return (~action_is_pad[:, starts]).float()
+
+    def _decoder_finetune_l1(self, logits: Tensor, actions: Tensor, action_is_pad: Tensor | None) -> Tensor:
+        """Paper Eq. 7: decode codes sampled from the prior and regress them onto the demonstration.
+
+        Gradients reach only the tokenizer's decoder layers (sampling is not differentiable).
+        """
+        decoder = self.tokenizer.decoder
+        decoder.train()
+        decoder.requires_grad_(True)
+        sampled = torch.multinomial(logits.detach().flatten(0, 1).softmax(-1), 1).view(logits.shape[:2])
+        error = (self.tokenizer.decode(sampled) - actions).abs().mean(-1)
+        if action_is_pad is None:
+            return error.mean()
+        valid = (~action_is_pad).float()
+        return (error * valid).sum() / valid.sum().clamp(min=1)
+
+    def _context(self, batch: dict[str, Tensor]) -> Tensor:
+        tokens = self.observation_encoder(batch)
+        if self.task_embedding is not None:
+            if "task" not in batch:
+                raise KeyError("quest was trained with task conditioning but the batch has no 'task' strings")
+            tokens = torch.cat([self.task_embedding(list(batch["task"]), tokens.device), tokens], dim=1)
+        return tokens
+
+    # ---- inference -----------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        self._queues = {key: deque(maxlen=self.config.n_obs_steps) for key in self.observation_encoder.keys}
+        self._action_queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """Sample a full chunk (B, chunk_size, action_dim) from observations with a time axis."""
+        check_finite(batch, self.observation_encoder.keys)
+        codes = self.prior.sample(self._context(batch), self.config.top_k, self.config.temperature)
+        return self.tokenizer.decode(codes)
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
+        """One action (B, action_dim); replans every `n_action_steps` calls."""
+        missing = [k for k in self.observation_encoder.keys if k not in batch]
+        if missing:
+            raise KeyError(f"select_action is missing observation feature(s) {missing}")
+        populate_queues(self._queues, batch)
+        if not self._action_queue:
+            stacked = {key: torch.stack(list(queue), dim=1) for key, queue in self._queues.items()}
+            if "task" in batch:
+                stacked["task"] = batch["task"]
+            chunk = self.predict_action_chunk(stacked)[:, : self.config.n_action_steps]
+            self._action_queue.extend(chunk.transpose(0, 1))
+        return self._action_queue.popleft()
+
+
+def _dataset_tasks(dataset_meta) -> list[str]:
+    tasks = getattr(dataset_meta, "tasks", None)
+    if tasks is None or len(tasks) == 0:
+        return []
+    return tasks.sort_values("task_index").index.tolist()

@@ -1,0 +1,169 @@
+"""The action-tokenizer interface both policies and the tokenizer tooling go through.
+
+A tokenizer maps a normalised action chunk (B, chunk_size, action_dim) to a flat sequence of
+`tokens_per_chunk` integer codes, each in [0, codebook_size), and back. Priors only ever see that flat code
+sequence, so any tokenizer works under any prior (the QueST paper's FSQ-vs-VQ ablation is a config switch).
+"""
+
+from __future__ import annotations
+
+import abc
+import json
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import ClassVar
+
+import draccus
+import torch
+from safetensors.torch import load_model, save_model
+from torch import Tensor, nn
+
+CONFIG_NAME = "config.json"
+WEIGHTS_NAME = "model.safetensors"
+# Bump when a saved tokenizer's config or weight layout changes; older versions are listed in `_upgrade`.
+FORMAT_VERSION = 1
+
+
+@dataclass
+class ActionTokenizerConfig(draccus.ChoiceRegistry, abc.ABC):
+    """Shape of the chunks a tokenizer reads; subclasses add their architecture."""
+
+    # Actions per chunk the tokenizer encodes.
+    chunk_size: int = 32
+    # Action dimension; left unset, the policy fills it in from the dataset's `action` feature.
+    action_dim: int | None = None
+
+    @property
+    def type(self) -> str:
+        return self.get_choice_name(self.__class__)
+
+    @classmethod
+    def default_choice_name(cls) -> str:
+        """`--policy.tokenizer.<field>=...` without `--policy.tokenizer.type` means QueST's FSQ tokenizer."""
+        return "fsq"
+
+    def __post_init__(self) -> None:
+        if self.chunk_size < 1:
+            raise ValueError(f"tokenizer.chunk_size must be positive, got {self.chunk_size}")
+
+
+class ActionTokenizer(nn.Module, abc.ABC):
+    """Base class: `encode`, `decode`, `compute_loss`, sizes, and save/load/push of config + safetensors."""
+
+    config_class: ClassVar[type[ActionTokenizerConfig]]
+
+    def __init__(self, config: ActionTokenizerConfig):
+        super().__init__()
+        if config.action_dim is None:
+            raise ValueError("tokenizer.action_dim is unset: build the tokenizer with the dataset's action dimension")
+        self.config = config
+
+    @property
+    def chunk_size(self) -> int:
+        return self.config.chunk_size
+
+    @property
+    def action_dim(self) -> int:
+        return self.config.action_dim
+
+    @property
+    @abc.abstractmethod
+    def codebook_size(self) -> int:
+        """Number of distinct values a single code takes."""
+
+    @property
+    @abc.abstractmethod
+    def tokens_per_chunk(self) -> int:
+        """Length of the flat code sequence for one chunk."""
+
+    @abc.abstractmethod
+    def encode(self, actions: Tensor) -> Tensor:
+        """(B, chunk_size, action_dim) float -> (B, tokens_per_chunk) long."""
+
+    @abc.abstractmethod
+    def decode(self, codes: Tensor) -> Tensor:
+        """(B, tokens_per_chunk) long -> (B, chunk_size, action_dim) float."""
+
+    @abc.abstractmethod
+    def compute_loss(self, actions: Tensor, action_is_pad: Tensor | None = None) -> tuple[Tensor, dict[str, float]]:
+        """Stage-1 training loss on a batch of chunks; padded steps (True in `action_is_pad`) do not count."""
+
+    def check_actions(self, actions: Tensor) -> None:
+        expected = (self.chunk_size, self.action_dim)
+        if actions.dim() != 3 or tuple(actions.shape[1:]) != expected:
+            raise ValueError(f"tokenizer expects actions of shape (B, {expected[0]}, {expected[1]}), "
+                             f"got {tuple(actions.shape)}")
+
+    # ---- persistence ------------------------------------------------------------------------------
+
+    def save_pretrained(self, save_directory: str | Path) -> None:
+        """Write `config.json` (with type and format version) and `model.safetensors`."""
+        save_directory = Path(save_directory)
+        save_directory.mkdir(parents=True, exist_ok=True)
+        config = {"type": self.config.type, "format_version": FORMAT_VERSION,
+                  **draccus.encode(self.config)}
+        (save_directory / CONFIG_NAME).write_text(json.dumps(config, indent=2))
+        save_model(self, str(save_directory / WEIGHTS_NAME))
+
+    @classmethod
+    def from_pretrained(cls, name_or_path: str | Path, revision: str | None = None) -> ActionTokenizer:
+        """Load from a directory written by `save_pretrained` or from a Hugging Face Hub model repo."""
+        directory = Path(name_or_path)
+        if not directory.is_dir():
+            from huggingface_hub import snapshot_download
+
+            directory = Path(snapshot_download(str(name_or_path), revision=revision,
+                                               allow_patterns=[CONFIG_NAME, WEIGHTS_NAME, "*.md"]))
+        config_file = directory / CONFIG_NAME
+        if not config_file.is_file():
+            raise FileNotFoundError(f"no tokenizer {CONFIG_NAME} in {directory}")
+        raw = json.loads(config_file.read_text())
+        version = raw.pop("format_version", None)
+        if version != FORMAT_VERSION:
+            raise ValueError(f"{config_file}: tokenizer format version {version!r} is not supported by this "
+                             f"lerobot_quest (which reads version {FORMAT_VERSION})")
+        type_name = raw.pop("type", None)
+        try:
+            config_cls = ActionTokenizerConfig.get_choice_class(type_name)
+        except KeyError as err:
+            known = sorted(ActionTokenizerConfig.get_known_choices())
+            raise ValueError(f"{config_file}: unknown tokenizer type {type_name!r} (known: {known})") from err
+        config = draccus.decode(config_cls, raw)
+        tokenizer = make_tokenizer(config)
+        load_model(tokenizer, str(directory / WEIGHTS_NAME))
+        return tokenizer.eval()
+
+    def push_to_hub(self, repo_id: str, private: bool | None = None, token: str | None = None,
+                    commit_message: str = "Upload action tokenizer") -> str:
+        from huggingface_hub import HfApi
+
+        api = HfApi(token=token)
+        repo = api.create_repo(repo_id, private=private, exist_ok=True)
+        with tempfile.TemporaryDirectory() as tmp:
+            self.save_pretrained(tmp)
+            api.upload_folder(repo_id=repo.repo_id, folder_path=tmp, commit_message=commit_message)
+        return repo.repo_id
+
+
+_TOKENIZER_CLASSES: dict[type[ActionTokenizerConfig], type[ActionTokenizer]] = {}
+
+
+def register_tokenizer(config_cls: type[ActionTokenizerConfig]):
+    """Class decorator pairing a tokenizer with its config class."""
+
+    def wrap(tokenizer_cls: type[ActionTokenizer]) -> type[ActionTokenizer]:
+        tokenizer_cls.config_class = config_cls
+        _TOKENIZER_CLASSES[config_cls] = tokenizer_cls
+        return tokenizer_cls
+
+    return wrap
+
+
+def make_tokenizer(config: ActionTokenizerConfig) -> ActionTokenizer:
+    return _TOKENIZER_CLASSES[type(config)](config)
+
+
+def codebook_usage(codes: Tensor, codebook_size: int) -> float:
+    """Fraction of the codebook that appears in `codes`."""
+    return torch.unique(codes).numel() / codebook_size
