@@ -64,8 +64,7 @@ class MetaWorldStateEnv(gym.Env):
         self._env.set_task(benchmark.train_tasks[0])
         self._env._freeze_rand_vec = False  # new object/goal positions on every reset ...
         self._env.seeded_rand_vec = True  # ... drawn from the reset seed
-        if obs_type == "pixels_state":
-            self._env.model.vis.quality.shadowsize = 0  # shadows dominate software-GL render time
+        self._env.model.vis.quality.shadowsize = 0  # shadows dominate software-GL render time (videos too)
         self._steps = 0
         spaces_dict = {
             "agent_pos": spaces.Box(-np.inf, np.inf, (AGENT_POS_DIM,), np.float64),

@@ -43,7 +43,9 @@ class ActionTokenizerConfig(draccus.ChoiceRegistry, abc.ABC):
         """`--policy.tokenizer.<field>=...` without `--policy.tokenizer.type` means QueST's FSQ tokenizer."""
         return "fsq"
 
-    def __post_init__(self) -> None:
+    def validate(self) -> None:
+        """Raise ValueError naming the bad field. Called when a tokenizer is built (draccus would hide the
+        message of an error raised while parsing)."""
         if self.chunk_size < 1:
             raise ValueError(f"tokenizer.chunk_size must be positive, got {self.chunk_size}")
 
@@ -57,6 +59,7 @@ class ActionTokenizer(nn.Module, abc.ABC):
         super().__init__()
         if config.action_dim is None:
             raise ValueError("tokenizer.action_dim is unset: build the tokenizer with the dataset's action dimension")
+        config.validate()
         self.config = config
 
     @property

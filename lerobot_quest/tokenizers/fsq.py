@@ -4,9 +4,11 @@ actions (B, T, A) -> Linear -> causal strided 1-D convs (GroupNorm + Mish) -> ca
 -> FSQ codes (B, T / downsample) -> decoder: causal self-attention over fixed sinusoidal queries that
 cross-attend to the codes -> Linear -> actions (B, T, A).
 
-Departure from the authors' code: their causal convolutions align token j with actions 0..4j, so the last
-three actions of a chunk never reach the encoder. Here each convolution is padded on the left only, so token
-j summarises actions 0..(j+1)*downsample-1: still causal, and the whole chunk is encoded.
+Departures from the authors' code, both to make "causal" true: (1) their convolutions align token j with
+actions 0..4j, so the last three actions of a chunk never reach the encoder; here each convolution is padded
+on the left only, so token j summarises actions 0..(j+1)*downsample-1 and the whole chunk is encoded.
+(2) Their GroupNorm pools statistics over all time steps, so early codes depend on later actions; here it
+normalises each time step separately.
 """
 
 from __future__ import annotations
@@ -44,8 +46,8 @@ class FSQTokenizerConfig(ActionTokenizerConfig):
     # to the codes of its own and earlier blocks, so a decoded prefix depends only on the actions up to its end.
     decoder_cross_attention: str = "full"
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
+    def validate(self) -> None:
+        super().validate()
         ds = self.downsample_factor
         if ds < 1 or ds & (ds - 1):
             raise ValueError(f"tokenizer.downsample_factor must be a power of two, got {ds}")
@@ -70,7 +72,12 @@ class FSQTokenizerConfig(ActionTokenizerConfig):
 
 
 class CausalConvBlock(nn.Module):
-    """Conv1d padded on the left by kernel - stride: output i sees inputs up to (i + 1) * stride - 1."""
+    """Conv1d padded on the left by kernel - stride (output i sees inputs up to (i + 1) * stride - 1),
+    GroupNorm, Mish.
+
+    GroupNorm here normalises each time step on its own. Applied to the whole (B, C, T) tensor, as in the
+    authors' code, its statistics span every time step and leak later actions into earlier codes.
+    """
 
     def __init__(self, dim: int, kernel: int, stride: int):
         super().__init__()
@@ -80,7 +87,10 @@ class CausalConvBlock(nn.Module):
         self.act = nn.Mish()
 
     def forward(self, x: Tensor) -> Tensor:  # (B, C, T)
-        return self.act(self.norm(self.conv(F.pad(x, (self.left_pad, 0)))))
+        y = self.conv(F.pad(x, (self.left_pad, 0)))
+        b, c, t = y.shape
+        y = self.norm(y.transpose(1, 2).reshape(b * t, c)).view(b, t, c).transpose(1, 2)
+        return self.act(y)
 
 
 @register_tokenizer(FSQTokenizerConfig)

@@ -75,8 +75,9 @@ class QuestConfig(PreTrainedConfig):
     optimizer_grad_clip_norm: float = 100.0
     scheduler_min_lr_ratio: float = 0.1
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
+    def validate_features(self) -> None:
+        """Check the config and the dataset's features; lerobot calls this when the policy is built."""
+        self.tokenizer.validate()
         if self.task_encoder not in TASK_ENCODERS:
             raise ValueError(f"policy.task_encoder must be one of {TASK_ENCODERS}, got {self.task_encoder!r}")
         if not 1 <= self.n_action_steps <= self.tokenizer.chunk_size:
@@ -88,6 +89,7 @@ class QuestConfig(PreTrainedConfig):
             raise ValueError("policy.top_k must be >= 1 and policy.temperature > 0")
         if self.tokenizer_steps < 0:
             raise ValueError(f"policy.tokenizer_steps must be >= 0, got {self.tokenizer_steps}")
+        self._validate_dataset_features()
 
     @property
     def trains_tokenizer(self) -> bool:
@@ -114,7 +116,7 @@ class QuestConfig(PreTrainedConfig):
         return TwoStageCosineSchedulerConfig(stage1_steps=self.tokenizer_steps if self.trains_tokenizer else 0,
                                              min_lr_ratio=self.scheduler_min_lr_ratio)
 
-    def validate_features(self) -> None:
+    def _validate_dataset_features(self) -> None:
         if self.output_features is None or ACTION_KEY not in self.output_features:
             raise ValueError("quest needs an 'action' feature in the dataset (none found among its features)")
         if not any(ft.type in (FeatureType.VISUAL, FeatureType.STATE, FeatureType.ENV)

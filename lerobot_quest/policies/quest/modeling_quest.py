@@ -9,6 +9,7 @@ saved in every checkpoint and `--resume=true` continues in the right stage.
 from __future__ import annotations
 
 from collections import deque
+from pathlib import Path
 
 import torch
 import torch.nn.functional as F
@@ -18,6 +19,7 @@ from torch import Tensor, nn
 
 from lerobot_quest.modules.features import ACTION_KEY, check_finite
 from lerobot_quest.modules.observation import ObservationEncoder
+from lerobot_quest.modules.rng import new_seed, seeded_step
 from lerobot_quest.modules.task import TaskEmbedding
 from lerobot_quest.modules.transformer import KVCaches, Transformer
 from lerobot_quest.policies.quest.configuration_quest import QuestConfig
@@ -92,6 +94,7 @@ class QuestPolicy(PreTrainedPolicy):
                                 config.embed_dim, config.n_layers, config.n_heads, config.dropout)
         # Optimizer steps taken so far in this policy's life; decides the training stage and is checkpointed.
         self.register_buffer("training_step", torch.zeros((), dtype=torch.long))
+        self.register_buffer("rng_seed", new_seed())
         self.reset()
 
     @classmethod
@@ -102,6 +105,11 @@ class QuestPolicy(PreTrainedPolicy):
             policy.task_embedding.extend(_dataset_tasks(dataset_meta))
             policy.config.task_names = list(policy.task_embedding.index)
         return policy
+
+    def _save_pretrained(self, save_directory, *args, **kwargs) -> None:
+        """Also write the tokenizer on its own (`tokenizer/`), reusable with `--policy.tokenizer_path`."""
+        super()._save_pretrained(save_directory, *args, **kwargs)
+        self.tokenizer.save_pretrained(Path(save_directory) / "tokenizer")
 
     # ---- training ------------------------------------------------------------------------------------
 
@@ -116,7 +124,13 @@ class QuestPolicy(PreTrainedPolicy):
         """Called by lerobot-train after every optimizer step."""
         self.training_step += 1
 
-    def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
+    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        if not self.training:
+            return self._loss(batch)
+        with seeded_step(self.rng_seed, self.training_step):
+            return self._loss(batch)
+
+    def _loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         if ACTION_KEY not in batch:
             raise KeyError("quest.forward needs batch['action'] (the dataset has no 'action' feature?)")
         check_finite(batch, [ACTION_KEY, *self.observation_encoder.keys])

@@ -1,0 +1,24 @@
+# QueST sized for a laptop CPU (state inputs, minutes of training). Use with:
+#   lerobot-train --policy="include configs/policy/quest_cpu.yaml" --dataset.repo_id=... [--policy.<field>=...]
+type: quest
+device: cpu
+push_to_hub: false
+n_action_steps: 8
+tokenizer:
+  type: fsq
+  chunk_size: 16
+  downsample_factor: 2
+  fsq_levels: [8, 5, 5, 5]
+  hidden_dim: 64
+  n_heads: 4
+  encoder_layers: 1
+  decoder_layers: 2
+  dropout: 0.1
+tokenizer_steps: 1500
+embed_dim: 128
+n_layers: 3
+n_heads: 4
+dropout: 0.1
+top_k: 5
+temperature: 1.0
+optimizer_lr: 0.0005

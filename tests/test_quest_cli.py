@@ -1,0 +1,76 @@
+"""QueST through the real `lerobot-train` / `lerobot-eval` commands on data recorded from MetaWorld."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from tests.conftest import TINY_QUEST, load_json, run_cli, train
+
+
+def test_plugin_is_discovered_in_a_fresh_process():
+    code = ("from lerobot.utils.import_utils import register_third_party_plugins;"
+            "register_third_party_plugins();"
+            "from lerobot.configs.policies import PreTrainedConfig;"
+            "from lerobot.envs.configs import EnvConfig;"
+            "assert 'quest' in PreTrainedConfig.get_known_choices();"
+            "assert 'metaworld_state' in EnvConfig.get_known_choices()")
+    subprocess.run([sys.executable, "-c", code], check=True, env={**os.environ, "HF_HUB_OFFLINE": "1"})
+
+
+def test_train_both_stages_then_eval(trained_quest, tmp_path):
+    ckpt = trained_quest / "checkpoints"
+    assert int(load_file(ckpt / "000003" / "pretrained_model" / "model.safetensors")["training_step"]) == 3
+    final = ckpt / "last" / "pretrained_model"
+    assert int(load_file(final / "model.safetensors")["training_step"]) == 6
+    config = load_json(final / "config.json")
+    assert config["type"] == "quest" and config["tokenizer"]["type"] == "fsq"
+    assert config["task_names"] == ["Press a button", "Reach a goal position"]
+    assert (final / "tokenizer" / "model.safetensors").is_file()
+
+    run_cli("lerobot-eval", f"--policy.path={final}", "--env.type=metaworld_state", "--env.task=reach-v3",
+            "--env.episode_length=20", "--env.image_size=32", "--eval.n_episodes=2", "--eval.batch_size=2",
+            "--eval.use_async_envs=false", f"--output_dir={tmp_path / 'eval'}", "--policy.device=cpu")
+    info = load_json(tmp_path / "eval" / "eval_info.json")
+    assert info["overall"]["n_episodes"] == 2 and 0.0 <= info["overall"]["pc_success"] <= 100.0
+
+
+def test_stage_switch_shows_in_logs(metaworld_dataset, tmp_path):
+    proc = train(metaworld_dataset, tmp_path / "run", *TINY_QUEST, "--steps=4", "--save_freq=4",
+                 "--policy.tokenizer_steps=2")
+    logs = proc.stdout + proc.stderr
+    assert "stage:1.000" in logs and "recon_l1" in logs and "prior_ce" in logs
+
+
+@pytest.mark.parametrize("resume_at", [2, 3])  # mid stage 1, and exactly at the switch (tokenizer_steps=3)
+def test_resume_matches_an_uninterrupted_run(metaworld_dataset, tmp_path, resume_at):
+    run = tmp_path / "run"
+    train(metaworld_dataset, run, *TINY_QUEST, "--steps=6", f"--save_freq={resume_at}",
+          "--policy.tokenizer_steps=3")
+    checkpoints = run / "checkpoints"
+    expected = load_file(checkpoints / "000006" / "pretrained_model" / "model.safetensors")
+    # Cut the run back to the earlier checkpoint, as if it had stopped there, and resume it.
+    for step_dir in checkpoints.iterdir():
+        if step_dir.name not in (f"{resume_at:06d}", "last"):
+            shutil.rmtree(step_dir)
+    (checkpoints / "last").unlink()
+    (checkpoints / "last").symlink_to(f"{resume_at:06d}")
+    run_cli("lerobot-train", "--resume=true",
+            f"--config_path={checkpoints / 'last' / 'pretrained_model' / 'train_config.json'}")
+    resumed = load_file(checkpoints / "000006" / "pretrained_model" / "model.safetensors")
+    assert int(resumed["training_step"]) == 6
+    for key, value in expected.items():
+        torch.testing.assert_close(resumed[key], value, msg=f"{key} differs after resuming at step {resume_at}")
+
+
+def test_bad_chunk_size_is_refused_by_lerobot_train(metaworld_dataset, tmp_path):
+    proc = train(metaworld_dataset, tmp_path / "run", *TINY_QUEST, "--policy.tokenizer.chunk_size=10",
+                 "--steps=1", check=False)
+    assert proc.returncode != 0
+    assert "chunk_size (10) must be divisible by tokenizer.downsample_factor (4)" in proc.stderr + proc.stdout
