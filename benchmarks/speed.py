@@ -288,8 +288,8 @@ def benchmark(name: str, spec: PolicySpec, setting: Setting, frames: dict[str, T
             row.stage2_ms = time_training(policy, optimizer, preset.grad_clip_norm, batch, warmup, steps)
     else:
         row.notes.append("select_action only")
-    if spec.enter_stage2 is not None:
-        spec.enter_stage2(policy)  # select_action is for a policy whose tokenizer is trained
+        if spec.enter_stage2 is not None:
+            spec.enter_stage2(policy)  # a deployed policy has its tokenizer trained
     torch.manual_seed(SEED)
     row.latency = time_select_action(policy, rollout_observations(setting, calls), spec.action_queue)
     return row
@@ -377,7 +377,7 @@ def _bars(ax, labels: list[str], series: dict[str, list[float | None]]) -> None:
     width = 0.8 / len(series)
     for i, (name, values) in enumerate(series.items()):
         positions = [x + (i - (len(series) - 1) / 2) * width for x in range(len(labels))]
-        ax.bar(positions, [v or 0.0 for v in values], width, label=name)
+        ax.bar(positions, [float("nan") if v is None else v for v in values], width, label=name)
     ax.set_xticks(range(len(labels)), labels, fontsize=8)
     ax.set_yscale("log")
     ax.set_ylabel("ms")

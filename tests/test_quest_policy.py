@@ -1,0 +1,180 @@
+"""QueST policy behaviour in-process: checkpoints, sampling, inputs, errors, fine-tuning, frozen tokenizers."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from lerobot.configs.types import FeatureType, PolicyFeature
+from safetensors.torch import load_file
+
+from lerobot_quest.policies.quest.configuration_quest import QuestConfig
+from lerobot_quest.policies.quest.modeling_quest import QuestPolicy
+from lerobot_quest.tokenizers import ActionTokenizer, FSQSkillTokenizer, FSQTokenizerConfig
+from tests.conftest import TINY_QUEST, load_json, train
+
+CAMERAS = {"observation.images.front": PolicyFeature(FeatureType.VISUAL, (3, 32, 32)),
+           "observation.images.wrist": PolicyFeature(FeatureType.VISUAL, (3, 32, 32))}
+STATE = {"observation.state": PolicyFeature(FeatureType.STATE, (5,))}
+ENV_STATE = {"observation.environment_state": PolicyFeature(FeatureType.ENV, (7,))}
+ACTION = {"action": PolicyFeature(FeatureType.ACTION, (3,))}
+
+
+def tiny_policy(inputs: dict, **overrides) -> QuestPolicy:
+    torch.manual_seed(0)
+    sizes = dict(device="cpu", embed_dim=32, n_layers=1, n_heads=2, resnet_layers=1, num_keypoints=8,
+                 image_feature_dim=16, low_dim_feature_dim=16, n_action_steps=4,
+                 tokenizer=FSQTokenizerConfig(chunk_size=8, hidden_dim=32, n_heads=2, encoder_layers=1,
+                                              decoder_layers=1, fsq_levels=[5, 3]),
+                 task_names=["open the door", "press the button"])
+    config = QuestConfig(**{**sizes, **overrides})
+    config.input_features, config.output_features = dict(inputs), dict(ACTION)
+    return QuestPolicy(config)
+
+
+def observation(inputs: dict, batch: int = 2, time_axis: bool = False) -> dict:
+    obs = {}
+    for key, feature in inputs.items():
+        shape = (batch, 1, *feature.shape) if time_axis else (batch, *feature.shape)
+        obs[key] = torch.rand(shape)
+    obs["task"] = ["press the button"] * batch
+    return obs
+
+
+def training_batch(inputs: dict, batch: int = 4) -> dict:
+    return {**observation(inputs, batch, time_axis=True), "action": torch.rand(batch, 8, 3) * 2 - 1,
+            "action_is_pad": torch.zeros(batch, 8, dtype=torch.bool)}
+
+
+@pytest.mark.parametrize("inputs", [CAMERAS, STATE, ENV_STATE, {**CAMERAS, **STATE, **ENV_STATE},
+                                    {"observation.image": PolicyFeature(FeatureType.VISUAL, (3, 32, 32))}],
+                         ids=["two-cameras", "state", "env-state", "all", "single-image"])
+def test_any_observation_mix_trains_both_stages_and_acts(inputs):
+    policy = tiny_policy(inputs, tokenizer_steps=1)
+    batch = training_batch(inputs)
+    for expected_stage in (1, 2):
+        loss, metrics = policy.forward(batch)
+        loss.backward()
+        policy.update()
+        assert metrics["stage"] == expected_stage and torch.isfinite(loss)
+    policy.eval()
+    policy.reset()
+    actions = [policy.select_action(observation(inputs)) for _ in range(5)]
+    assert all(a.shape == (2, 3) for a in actions)
+    assert policy.predict_action_chunk(observation(inputs, time_axis=True)).shape == (2, 8, 3)
+
+
+def test_replans_every_n_action_steps(monkeypatch):
+    policy = tiny_policy(STATE).eval()
+    calls = []
+    original = policy.predict_action_chunk
+    monkeypatch.setattr(policy, "predict_action_chunk", lambda batch: calls.append(1) or original(batch))
+    for _ in range(9):
+        policy.select_action(observation(STATE))
+    assert len(calls) == 3  # steps 0, 4, 8 with n_action_steps=4
+
+
+def test_kv_cached_sampling_matches_full_recomputation():
+    policy = tiny_policy(STATE).eval()
+    context = policy._context(observation(STATE, time_axis=True))
+    torch.manual_seed(3)
+    codes = policy.prior.sample(context, top_k=1, temperature=1.0)
+    for i in range(codes.shape[1]):  # greedy: each code is the argmax of the teacher-forced logits
+        logits = policy.prior(context, codes)
+        assert torch.equal(logits[:, i].argmax(-1), codes[:, i])
+
+
+def test_save_load_gives_identical_actions_for_identical_seeds(tmp_path):
+    policy = tiny_policy({**CAMERAS, **STATE}).eval()
+    policy.save_pretrained(tmp_path / "ckpt")
+    loaded = QuestPolicy.from_pretrained(tmp_path / "ckpt").eval()
+    obs = observation({**CAMERAS, **STATE}, time_axis=True)
+    torch.manual_seed(11)
+    expected = policy.predict_action_chunk(obs)
+    torch.manual_seed(11)
+    assert torch.equal(loaded.predict_action_chunk(obs), expected)
+    torch.manual_seed(12)
+    assert not torch.equal(loaded.predict_action_chunk(obs), expected)  # sampling is really stochastic
+
+
+@pytest.mark.parametrize("key", ["action", "observation.state"])
+def test_nan_in_batch_is_refused_naming_the_key(key):
+    policy = tiny_policy(STATE)
+    batch = training_batch(STATE)
+    batch[key][0, 0, 0] = float("nan")
+    with pytest.raises(ValueError, match=rf"batch\['{key}'\] contains NaN or inf"):
+        policy.forward(batch)
+
+
+def test_missing_action_feature_is_refused():
+    config = QuestConfig(device="cpu")
+    config.input_features, config.output_features = dict(STATE), {}
+    with pytest.raises(ValueError, match="needs an 'action' feature"):
+        QuestPolicy(config)
+
+
+def test_no_observation_feature_is_refused():
+    with pytest.raises(ValueError, match="at least one observation feature"):
+        tiny_policy({})
+
+
+def test_unknown_task_is_refused():
+    policy = tiny_policy(STATE).eval()
+    obs = observation(STATE)
+    obs["task"] = ["juggle"] * 2
+    with pytest.raises(KeyError, match="juggle"):
+        policy.select_action(obs)
+
+
+def test_n_action_steps_longer_than_chunk_is_refused():
+    with pytest.raises(ValueError, match="n_action_steps"):
+        tiny_policy(STATE, n_action_steps=9)
+
+
+def test_trained_checkpoint_exposes_its_tokenizer(trained_quest):
+    final = trained_quest / "checkpoints" / "last" / "pretrained_model"
+    tokenizer = ActionTokenizer.from_pretrained(final / "tokenizer")
+    weights = load_file(final / "model.safetensors")
+    for key, value in tokenizer.state_dict().items():
+        assert torch.equal(weights[f"tokenizer.{key}"], value)
+
+
+def test_frozen_tokenizer_path_skips_stage_one_and_stays_unchanged(trained_quest, metaworld_dataset, tmp_path):
+    tokenizer_dir = trained_quest / "checkpoints" / "last" / "pretrained_model" / "tokenizer"
+    before = load_file(tokenizer_dir / "model.safetensors")
+    proc = train(metaworld_dataset, tmp_path / "run", *TINY_QUEST, f"--policy.tokenizer_path={tokenizer_dir}",
+                 "--steps=3", "--save_freq=3")
+    assert "stage:1.000" not in proc.stdout + proc.stderr
+    after = load_file(tmp_path / "run" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors")
+    for key, value in before.items():
+        assert torch.equal(after[f"tokenizer.{key}"], value), key
+
+
+def test_tokenizer_with_wrong_action_dim_is_refused(metaworld_dataset, tmp_path):
+    FSQSkillTokenizer(FSQTokenizerConfig(chunk_size=8, action_dim=7, hidden_dim=32, n_heads=2)).save_pretrained(
+        tmp_path / "tok7")
+    proc = train(metaworld_dataset, tmp_path / "run", *TINY_QUEST, f"--policy.tokenizer_path={tmp_path / 'tok7'}",
+                 "--steps=1", check=False)
+    assert proc.returncode != 0 and "encodes 7-dimensional actions" in proc.stderr + proc.stdout
+
+
+def test_few_shot_fine_tuning_freezes_encoder_and_tunes_decoder(trained_quest, tmp_path):
+    from lerobot_quest.data.generate import GenerateConfig, generate
+
+    new_task = tmp_path / "new_task"
+    generate(GenerateConfig(tasks=["drawer-close-v3"], episodes_per_task=2, root=new_task,
+                            repo_id="local/new_task", episode_length=150))
+    start = trained_quest / "checkpoints" / "last" / "pretrained_model"
+    train(new_task, tmp_path / "ft", f"--policy.path={start}", "--policy.decoder_l1_weight=10",
+          "--policy.push_to_hub=false", "--steps=3", "--save_freq=3")
+    before = load_file(start / "model.safetensors")
+    final = tmp_path / "ft" / "checkpoints" / "last" / "pretrained_model"
+    after = load_file(final / "model.safetensors")
+    encoder_keys = [k for k in before if k.startswith(("tokenizer.convs", "tokenizer.encoder", "tokenizer.fsq",
+                                                       "tokenizer.action_proj"))]
+    assert encoder_keys and all(torch.equal(before[k], after[k]) for k in encoder_keys)
+    assert not torch.equal(before["tokenizer.decoder.blocks.0.mlp.0.weight"],
+                           after["tokenizer.decoder.blocks.0.mlp.0.weight"])
+    assert not torch.equal(before["prior.head.weight"], after["prior.head.weight"])
+    # The new task got its own embedding row, kept with the checkpoint.
+    assert load_json(final / "config.json")["task_names"][-1] == "Push and close a drawer"
+    assert after["task_embedding.embedding.weight"].shape[0] == 3
