@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# The main job on an embedded default, from a fresh machine:
+#   1. record MetaWorld scripted-expert demonstrations as a LeRobotDataset (lerobot-quest-generate),
+#   2. train QueST through both stages with lerobot-train (CPU preset configs/policy/quest_cpu.yaml),
+#   3. evaluate it with lerobot-eval on the state-based MetaWorld env and print the success rates.
+# Environment overrides: TASKS, EPISODES, STEPS, TOKENIZER_STEPS, EVAL_EPISODES, OUT.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source scripts/setup.sh metaworld
+
+TASKS=${TASKS:-button-press-v3,reach-v3,door-open-v3}
+EPISODES=${EPISODES:-50}
+STEPS=${STEPS:-2000}
+TOKENIZER_STEPS=${TOKENIZER_STEPS:-800}
+EVAL_EPISODES=${EVAL_EPISODES:-10}
+OUT=${OUT:-outputs/quickstart}
+
+rm -rf "$OUT/train" "$OUT/eval"
+lerobot-quest-generate --env=metaworld --tasks="[$TASKS]" --episodes_per_task="$EPISODES" \
+  --root="$OUT/data" --repo_id=local/quickstart --overwrite=true
+lerobot-train --policy="include configs/policy/quest_cpu.yaml" --policy.tokenizer_steps="$TOKENIZER_STEPS" \
+  --dataset.repo_id=local/quickstart --dataset.root="$OUT/data" \
+  --steps="$STEPS" --batch_size=32 --num_workers=1 --log_freq=200 --save_freq="$STEPS" \
+  --output_dir="$OUT/train"
+lerobot-eval --policy.path="$OUT/train/checkpoints/last/pretrained_model" --policy.device=cpu \
+  --env="include configs/env/metaworld_state.yaml" --env.task="$TASKS" \
+  --eval.n_episodes="$EVAL_EPISODES" --eval.batch_size=5 --eval.use_async_envs=false --output_dir="$OUT/eval"
+python - "$OUT/eval/eval_info.json" <<'PY'
+import json, sys
+info = json.load(open(sys.argv[1]))
+print("\nQueST on MetaWorld (state), success rate per task:")
+for task in info["per_task"]:
+    successes = task["metrics"]["successes"]
+    print(f"  task {task['task_id']}: {100 * sum(successes) / len(successes):5.1f} % of {len(successes)} episodes")
+print(f"  overall: {info['overall']['pc_success']:.1f} %")
+PY

@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# Create .venv with Python 3.12 (selected by .python-version) and install this package with the given extras.
+#   source scripts/setup.sh metaworld,test
+set -euo pipefail
+extras=${1:-metaworld}
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+if [ ! -x .venv/bin/python ]; then
+  python3 -c 'import sys; assert sys.version_info[:2] >= (3, 12), f"need Python 3.12, found {sys.version}"'
+  python3 -m venv .venv
+fi
+.venv/bin/pip install --quiet --upgrade pip
+.venv/bin/pip install --quiet -e ".[${extras}]"
+export PATH="$PWD/.venv/bin:$PATH"
+export HF_HUB_OFFLINE=${HF_HUB_OFFLINE:-1} MUJOCO_GL=${MUJOCO_GL:-egl}
