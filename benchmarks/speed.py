@@ -220,6 +220,8 @@ def time_training(policy: PreTrainedPolicy, optimizer: torch.optim.Optimizer, gr
 
 @dataclass
 class Latency:
+    """`select_action` timings; `queued_mean_ms` is the mean of the calls that only pop the action queue."""
+
     mean_ms: float
     p95_ms: float
     replan_mean_ms: float
@@ -254,6 +256,8 @@ def time_select_action(policy: PreTrainedPolicy, observations: list[dict[str, Te
 
 @dataclass
 class Row:
+    """One policy on one setting; None where a measurement does not apply."""
+
     policy: str
     setting: str
     params_m: float | None = None
@@ -329,8 +333,10 @@ def markdown(meta: dict[str, object], rows: list[Row]) -> str:
         f"{meta['date_utc']} · {meta['platform']} · processor `{meta['processor']}` · nproc {meta['nproc']} · "
         f"torch {meta['torch']} ({meta['torch_threads']} threads) · lerobot {meta['lerobot']}",
         "",
-        f"Mode `{meta['mode']}`, seed {meta['seed']}. Training step = forward + backward + grad clip + preset "
-        f"optimizer step at batch {meta['batch_size']}, median of {meta['train_timed_steps']} steps after "
+        f"Mode `{meta['mode']}`, seed {meta['seed']}, default (paper) sizes; vqbet and diffusion use a ResNet-18 "
+        "from scratch with GroupNorm. Training step = forward + backward + grad clip + the policy's preset "
+        "optimizer step (quest: AdamW, vqbet and diffusion: Adam) at batch "
+        f"{meta['batch_size']}, median of {meta['train_timed_steps']} steps after "
         f"{meta['train_warmup_steps']} warm-up. Stage 1 trains the action tokenizer (quest: FSQ autoencoder, "
         "vqbet: residual VQ-VAE), stage 2 the policy (quest: GPT prior, vqbet: GPT + heads). select_action: "
         f"batch 1, {meta['select_action_calls']} calls after `reset()`; replanning calls are those that find "
