@@ -402,6 +402,7 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--policies", nargs="+", choices=list(POLICIES), default=list(POLICIES))
     parser.add_argument("--settings", nargs="+", choices=list(SETTINGS), default=list(SETTINGS))
     parser.add_argument("--threads", type=int, help="torch.set_num_threads (default: torch's own choice)")
+    parser.add_argument("--results-dir", type=Path, default=RESULTS_DIR, help="where to write the results")
     return parser.parse_args()
 
 
@@ -429,15 +430,16 @@ def main() -> None:
 
     table = markdown(meta, rows)
     print("\n" + table)
-    RESULTS_DIR.mkdir(parents=True, exist_ok=True)
-    (RESULTS_DIR / "speed.md").write_text(table)
+    out = args.results_dir
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "speed.md").write_text(table)
     results = {"meta": meta, "rows": [asdict(row) for row in rows]}
-    (RESULTS_DIR / "speed.json").write_text(json.dumps(results, indent=2) + "\n")
+    (out / "speed.json").write_text(json.dumps(results, indent=2) + "\n")
     if importlib.util.find_spec("matplotlib") is None:
-        print("note: matplotlib is not installed, skipping benchmarks/results/speed.png")
+        print(f"note: matplotlib is not installed, skipping {out}/speed.png")
     else:
-        plot(rows, RESULTS_DIR / "speed.png")
-    print(f"wrote {RESULTS_DIR}/speed.md and speed.json")
+        plot(rows, out / "speed.png")
+    print(f"wrote {out}/speed.md and speed.json")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,7 @@
-"""Task conditioning from the dataset's `task` strings."""
+"""Task conditioning from the dataset's `task` strings: a learned embedding, or a frozen text encoder.
+
+Both map a list of task strings to one token each (B, 1, dim) and can grow when fine-tuning brings new tasks.
+"""
 
 from __future__ import annotations
 
@@ -6,32 +9,89 @@ import torch
 from torch import Tensor, nn
 
 
-class TaskEmbedding(nn.Module):
-    """A learned vector per known task string; the string list is saved in the policy config."""
+def embed_texts(model_name_or_path: str, texts: list[str]) -> Tensor:
+    """Frozen sentence features (N, D) from a Hugging Face text model: CLIP's text projection when the model
+    has one (the QueST paper's choice), otherwise the attention-masked mean of the last hidden states."""
+    try:
+        from transformers import AutoModel, AutoTokenizer
+    except ImportError as err:
+        raise ImportError("policy.task_encoder=text needs transformers: pip install 'lerobot_policy_quest[text]'") from err
+    tokenizer = AutoTokenizer.from_pretrained(model_name_or_path)
+    model = AutoModel.from_pretrained(model_name_or_path).eval()
+    inputs = tokenizer(texts, padding=True, truncation=True, return_tensors="pt")
+    with torch.no_grad():
+        if hasattr(model, "get_text_features"):
+            return model.get_text_features(input_ids=inputs["input_ids"], attention_mask=inputs["attention_mask"])
+        hidden = model(**inputs).last_hidden_state
+        mask = inputs["attention_mask"].unsqueeze(-1).to(hidden.dtype)
+        return (hidden * mask).sum(1) / mask.sum(1)
 
-    def __init__(self, task_names: list[str], dim: int):
+
+class _TaskConditioning(nn.Module):
+    def __init__(self, task_names: list[str]):
         super().__init__()
         if not task_names:
             raise ValueError("task conditioning needs the dataset's task list (policy.task_names is empty)")
         self.index = {name: i for i, name in enumerate(task_names)}
-        self.embedding = nn.Embedding(len(task_names), dim)
 
-    def forward(self, tasks: list[str], device: torch.device) -> Tensor:  # -> (B, 1, dim)
+    def _ids(self, tasks: list[str], device: torch.device) -> Tensor:
         unknown = sorted({t for t in tasks if t not in self.index})
         if unknown:
             raise KeyError(f"task(s) {unknown} were not in the training data; known tasks: {sorted(self.index)}")
-        ids = torch.tensor([self.index[t] for t in tasks], device=device)
-        return self.embedding(ids).unsqueeze(1)
+        return torch.tensor([self.index[t] for t in tasks], device=device)
 
-    def extend(self, new_names: list[str]) -> None:
+    def _new(self, names: list[str]) -> list[str]:
+        new = [n for n in dict.fromkeys(names) if n not in self.index]
+        for name in new:
+            self.index[name] = len(self.index)
+        return new
+
+
+class TaskEmbedding(_TaskConditioning):
+    """A learned vector per known task string; the string list is saved in the policy config."""
+
+    def __init__(self, task_names: list[str], dim: int):
+        super().__init__(task_names)
+        self.embedding = nn.Embedding(len(task_names), dim)
+
+    def forward(self, tasks: list[str], device: torch.device) -> Tensor:  # -> (B, 1, dim)
+        return self.embedding(self._ids(tasks, device)).unsqueeze(1)
+
+    def extend(self, names: list[str]) -> None:
         """Add rows for tasks first seen when fine-tuning on a new dataset (existing rows are kept)."""
-        new_names = [n for n in new_names if n not in self.index]
-        if not new_names:
+        new = self._new(names)
+        if not new:
             return
         old = self.embedding
-        self.embedding = nn.Embedding(old.num_embeddings + len(new_names), old.embedding_dim,
-                                      device=old.weight.device, dtype=old.weight.dtype)
+        self.embedding = nn.Embedding(old.num_embeddings + len(new), old.embedding_dim, device=old.weight.device,
+                                      dtype=old.weight.dtype)
         with torch.no_grad():
             self.embedding.weight[: old.num_embeddings] = old.weight
-        for name in new_names:
-            self.index[name] = len(self.index)
+
+
+class TextTaskEncoder(_TaskConditioning):
+    """Frozen text-model features of each task string (computed once, kept as a buffer so a checkpoint needs
+    no text model to run its own tasks) through a trained linear projection."""
+
+    def __init__(self, task_names: list[str], dim: int, model_name_or_path: str, feature_dim: int | None):
+        super().__init__(task_names)
+        self.model_name_or_path = model_name_or_path
+        if feature_dim is None:  # a new policy: compute the features now
+            features = embed_texts(model_name_or_path, task_names)
+        else:  # a checkpoint: the features are in its weights
+            features = torch.zeros(len(task_names), feature_dim)
+        self.register_buffer("features", features)
+        self.project = nn.Linear(features.shape[1], dim)
+
+    @property
+    def feature_dim(self) -> int:
+        return self.features.shape[1]
+
+    def forward(self, tasks: list[str], device: torch.device) -> Tensor:
+        return self.project(self.features[self._ids(tasks, device)]).unsqueeze(1)
+
+    def extend(self, names: list[str]) -> None:
+        new = self._new(names)
+        if new:
+            added = embed_texts(self.model_name_or_path, new).to(self.features)
+            self.features = torch.cat([self.features, added])

@@ -123,7 +123,9 @@ class Transformer(nn.Module):
     def forward(self, x: Tensor, causal: bool = True, memory: Tensor | None = None,
                 memory_mask: Tensor | None = None, caches: KVCaches | None = None) -> Tensor:
         n_past = caches.length if caches is not None else 0
-        self_mask = causal_mask(x.shape[1], n_past + x.shape[1], x.device) if causal else None
+        # One new token may attend to everything before it: no mask needed (the cached-sampling fast path).
+        needs_mask = causal and x.shape[1] > 1
+        self_mask = causal_mask(x.shape[1], n_past + x.shape[1], x.device) if needs_mask else None
         for i, block in enumerate(self.blocks):
             x = block(x, self_mask, memory, memory_mask, caches.layers[i] if caches is not None else None)
         return self.final_norm(x)

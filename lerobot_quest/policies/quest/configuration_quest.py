@@ -15,7 +15,7 @@ from lerobot_quest.modules.features import ACTION_KEY
 from lerobot_quest.optim import TwoStageCosineSchedulerConfig
 from lerobot_quest.tokenizers import ActionTokenizerConfig, FSQTokenizerConfig
 
-TASK_ENCODERS = ("embedding", "none")
+TASK_ENCODERS = ("embedding", "text", "none")
 
 
 @PreTrainedConfig.register_subclass("quest")
@@ -53,10 +53,15 @@ class QuestConfig(PreTrainedConfig):
     low_dim_feature_dim: int = 128
     # Random image translation (pixels) during training, the authors' +-2 px shift augmentation.
     random_shift: int = 2
-    # "embedding": a learned vector per dataset task string (`task_names`); "none": no task token.
+    # "embedding": a learned vector per dataset task string (`task_names`); "text": frozen features of a text
+    # model (`text_encoder`) through a learned projection; "none": no task token.
     task_encoder: str = "embedding"
-    # Task strings the embedding table was built from, in order; filled from the dataset on first training.
+    # Task strings the task token was built from, in order; filled from the dataset on first training.
     task_names: list[str] = field(default_factory=list)
+    # Hugging Face text model (hub id or local folder) for task_encoder="text"; CLIP ViT-B/32 in the paper.
+    text_encoder: str = "openai/clip-vit-base-patch32"
+    # Width of the text features; filled in when the policy is first built.
+    text_feature_dim: int | None = None
 
     # ---- sampling ----
     # Top-k sampling of each code (k=5 at temperature 1 in the paper); top_k=1 is greedy.

@@ -20,7 +20,7 @@ from torch import Tensor, nn
 from lerobot_quest.modules.features import ACTION_KEY, check_finite
 from lerobot_quest.modules.observation import ObservationEncoder
 from lerobot_quest.modules.rng import new_seed, seeded_step
-from lerobot_quest.modules.task import TaskEmbedding
+from lerobot_quest.modules.task import TaskEmbedding, TextTaskEncoder
 from lerobot_quest.modules.transformer import KVCaches, Transformer
 from lerobot_quest.policies.quest.configuration_quest import QuestConfig
 from lerobot_quest.tokenizers import ActionTokenizer, make_tokenizer
@@ -75,7 +75,7 @@ class QuestPolicy(PreTrainedPolicy):
     def __init__(self, config: QuestConfig, dataset_meta=None, **kwargs):
         super().__init__(config)
         config.validate_features()
-        if config.task_encoder == "embedding" and not config.task_names and dataset_meta is not None:
+        if config.task_encoder != "none" and not config.task_names and dataset_meta is not None:
             config.task_names = _dataset_tasks(dataset_meta)
         frozen = None
         if config.tokenizer_path is not None and config.pretrained_path is None:
@@ -87,9 +87,8 @@ class QuestPolicy(PreTrainedPolicy):
         self.observation_encoder = ObservationEncoder(
             config.input_features, config.embed_dim, config.image_feature_dim, config.low_dim_feature_dim,
             config.resnet_layers, config.num_keypoints, config.random_shift)
-        self.task_embedding = (TaskEmbedding(config.task_names, config.embed_dim)
-                               if config.task_encoder == "embedding" else None)
-        context_len = config.n_obs_steps + (self.task_embedding is not None)
+        self.task_encoder = make_task_conditioning(config)
+        context_len = config.n_obs_steps + (self.task_encoder is not None)
         self.prior = SkillPrior(self.tokenizer.codebook_size, self.tokenizer.tokens_per_chunk, context_len,
                                 config.embed_dim, config.n_layers, config.n_heads, config.dropout)
         # Optimizer steps taken so far in this policy's life; decides the training stage and is checkpointed.
@@ -101,9 +100,9 @@ class QuestPolicy(PreTrainedPolicy):
     def from_pretrained(cls, *args, dataset_meta=None, **kwargs):
         """Load a checkpoint; when fine-tuning on a dataset with new task strings, add embedding rows for them."""
         policy = super().from_pretrained(*args, dataset_meta=dataset_meta, **kwargs)
-        if dataset_meta is not None and policy.task_embedding is not None:
-            policy.task_embedding.extend(_dataset_tasks(dataset_meta))
-            policy.config.task_names = list(policy.task_embedding.index)
+        if dataset_meta is not None and policy.task_encoder is not None:
+            policy.task_encoder.extend(_dataset_tasks(dataset_meta))
+            policy.config.task_names = list(policy.task_encoder.index)
         return policy
 
     def _save_pretrained(self, save_directory, *args, **kwargs) -> None:
@@ -182,10 +181,10 @@ class QuestPolicy(PreTrainedPolicy):
 
     def _context(self, batch: dict[str, Tensor]) -> Tensor:
         tokens = self.observation_encoder(batch)
-        if self.task_embedding is not None:
+        if self.task_encoder is not None:
             if "task" not in batch:
                 raise KeyError("quest was trained with task conditioning but the batch has no 'task' strings")
-            tokens = torch.cat([self.task_embedding(list(batch["task"]), tokens.device), tokens], dim=1)
+            tokens = torch.cat([self.task_encoder(list(batch["task"]), tokens.device), tokens], dim=1)
         return tokens
 
     # ---- inference -----------------------------------------------------------------------------------
@@ -215,6 +214,16 @@ class QuestPolicy(PreTrainedPolicy):
             chunk = self.predict_action_chunk(stacked)[:, : self.config.n_action_steps]
             self._action_queue.extend(chunk.transpose(0, 1))
         return self._action_queue.popleft()
+
+
+def make_task_conditioning(config: QuestConfig) -> TaskEmbedding | TextTaskEncoder | None:
+    if config.task_encoder == "embedding":
+        return TaskEmbedding(config.task_names, config.embed_dim)
+    if config.task_encoder == "text":
+        encoder = TextTaskEncoder(config.task_names, config.embed_dim, config.text_encoder, config.text_feature_dim)
+        config.text_feature_dim = encoder.feature_dim
+        return encoder
+    return None
 
 
 def _dataset_tasks(dataset_meta) -> list[str]:
