@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import draccus
+from lerobot.utils.utils import init_logging
 
 from lerobot_quest.data.metaworld import metaworld_episodes, metaworld_features
 from lerobot_quest.data.writer import write_dataset
@@ -54,7 +55,7 @@ def generate(cfg: GenerateConfig):
 
 
 def main() -> None:
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
+    init_logging()
     generate(draccus.parse(GenerateConfig))
 
 

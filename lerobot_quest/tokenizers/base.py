@@ -19,6 +19,8 @@ import torch
 from safetensors.torch import load_model, save_model
 from torch import Tensor, nn
 
+from lerobot_quest.tokenizers.normalization import ActionNormalization
+
 CONFIG_NAME = "config.json"
 WEIGHTS_NAME = "model.safetensors"
 # Bump when a saved tokenizer's config or weight layout changes; older versions are listed in `_upgrade`.
@@ -33,6 +35,9 @@ class ActionTokenizerConfig(draccus.ChoiceRegistry, abc.ABC):
     chunk_size: int = 32
     # Action dimension; left unset, the policy fills it in from the dataset's `action` feature.
     action_dim: int | None = None
+    # How raw actions are normalised before encoding (and after decoding); filled from the training dataset's
+    # statistics. None: actions are used as they are.
+    normalization: ActionNormalization | None = None
 
     @property
     def type(self) -> str:
@@ -82,15 +87,28 @@ class ActionTokenizer(nn.Module, abc.ABC):
 
     @abc.abstractmethod
     def encode(self, actions: Tensor) -> Tensor:
-        """(B, chunk_size, action_dim) float -> (B, tokens_per_chunk) long."""
+        """Raw actions (B, chunk_size, action_dim) -> codes (B, tokens_per_chunk) long."""
 
     @abc.abstractmethod
     def decode(self, codes: Tensor) -> Tensor:
-        """(B, tokens_per_chunk) long -> (B, chunk_size, action_dim) float."""
+        """Codes (B, tokens_per_chunk) long -> raw actions (B, chunk_size, action_dim)."""
+
+    @abc.abstractmethod
+    def quantized(self, actions: Tensor) -> Tensor:
+        """Raw actions -> the quantised token vectors (B, n, dim) the decoder reads (for inspection plots)."""
 
     @abc.abstractmethod
     def compute_loss(self, actions: Tensor, action_is_pad: Tensor | None = None) -> tuple[Tensor, dict[str, float]]:
-        """Stage-1 training loss on a batch of chunks; padded steps (True in `action_is_pad`) do not count."""
+        """Stage-1 loss on raw action chunks, measured in normalised units; padded steps (True in
+        `action_is_pad`) do not count."""
+
+    def normalize(self, actions: Tensor) -> Tensor:
+        norm = self.config.normalization
+        return actions if norm is None else norm.normalize(actions)
+
+    def unnormalize(self, actions: Tensor) -> Tensor:
+        norm = self.config.normalization
+        return actions if norm is None else norm.unnormalize(actions)
 
     def check_actions(self, actions: Tensor) -> None:
         expected = (self.chunk_size, self.action_dim)
@@ -100,14 +118,16 @@ class ActionTokenizer(nn.Module, abc.ABC):
 
     # ---- persistence ------------------------------------------------------------------------------
 
-    def save_pretrained(self, save_directory: str | Path) -> None:
-        """Write `config.json` (with type and format version) and `model.safetensors`."""
+    def save_pretrained(self, save_directory: str | Path, model_card: str | None = None) -> None:
+        """Write `config.json` (with type and format version), `model.safetensors` and an optional README.md."""
         save_directory = Path(save_directory)
         save_directory.mkdir(parents=True, exist_ok=True)
         config = {"type": self.config.type, "format_version": FORMAT_VERSION,
                   **draccus.encode(self.config)}
         (save_directory / CONFIG_NAME).write_text(json.dumps(config, indent=2))
         save_model(self, str(save_directory / WEIGHTS_NAME))
+        if model_card is not None:
+            (save_directory / "README.md").write_text(model_card)
 
     @classmethod
     def from_pretrained(cls, name_or_path: str | Path, revision: str | None = None) -> ActionTokenizer:
@@ -138,13 +158,13 @@ class ActionTokenizer(nn.Module, abc.ABC):
         return tokenizer.eval()
 
     def push_to_hub(self, repo_id: str, private: bool | None = None, token: str | None = None,
-                    commit_message: str = "Upload action tokenizer") -> str:
+                    commit_message: str = "Upload action tokenizer", model_card: str | None = None) -> str:
         from huggingface_hub import HfApi
 
         api = HfApi(token=token)
         repo = api.create_repo(repo_id, private=private, exist_ok=True)
         with tempfile.TemporaryDirectory() as tmp:
-            self.save_pretrained(tmp)
+            self.save_pretrained(tmp, model_card)
             api.upload_folder(repo_id=repo.repo_id, folder_path=tmp, commit_message=commit_message)
         return repo.repo_id
 

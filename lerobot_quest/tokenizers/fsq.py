@@ -124,14 +124,15 @@ class FSQSkillTokenizer(ActionTokenizer):
 
     def _latents(self, actions: Tensor) -> Tensor:
         self.check_actions(actions)
-        x = self.convs(self.action_proj(actions).transpose(1, 2)).transpose(1, 2)
+        x = self.convs(self.action_proj(self.normalize(actions)).transpose(1, 2)).transpose(1, 2)
         return self.encoder(x + self.positions[: x.shape[1]])
 
     def _quantize(self, actions: Tensor) -> tuple[Tensor, Tensor]:
         return self.fsq(self._latents(actions))
 
     def decode_latents(self, codes: Tensor, n_steps: int | None = None) -> Tensor:
-        """Decode quantised code vectors (B, n, hidden); `n_steps` < chunk_size decodes only a prefix."""
+        """Normalised actions from quantised code vectors (B, n, hidden); `n_steps` < chunk_size decodes only
+        a prefix."""
         n_steps = self.chunk_size if n_steps is None else n_steps
         queries = self.positions[:n_steps].expand(codes.shape[0], -1, -1)
         mask = None if self.memory_mask is None else self.memory_mask[:n_steps]
@@ -140,12 +141,15 @@ class FSQSkillTokenizer(ActionTokenizer):
     def encode(self, actions: Tensor) -> Tensor:
         return self._quantize(actions)[1].long()
 
+    def quantized(self, actions: Tensor) -> Tensor:
+        return self._quantize(actions)[0]
+
     def decode(self, codes: Tensor) -> Tensor:
-        return self.decode_latents(self.fsq.indices_to_codes(codes))
+        return self.unnormalize(self.decode_latents(self.fsq.indices_to_codes(codes)))
 
     def compute_loss(self, actions: Tensor, action_is_pad: Tensor | None = None) -> tuple[Tensor, dict[str, float]]:
         quantized, codes = self._quantize(actions)
-        error = (self.decode_latents(quantized) - actions).abs()
+        error = (self.decode_latents(quantized) - self.normalize(actions)).abs()
         if action_is_pad is not None:
             valid = (~action_is_pad).unsqueeze(-1).to(error.dtype)
             loss = (error * valid).sum() / (valid.sum() * error.shape[-1]).clamp(min=1)

@@ -26,11 +26,13 @@ class QuestConfig(PreTrainedConfig):
     n_obs_steps: int = 1
     # Actions executed from each predicted chunk before replanning (8 of 32 in the paper).
     n_action_steps: int = 8
+    # Actions are left raw here: the tokenizer normalises them with the statistics it was trained with
+    # (`tokenizer.normalization`, MIN_MAX from the dataset), so a reused tokenizer always sees what it learned.
     normalization_mapping: dict[str, NormalizationMode] = field(default_factory=lambda: {
         "VISUAL": NormalizationMode.IDENTITY,
         "STATE": NormalizationMode.MIN_MAX,
         "ENV": NormalizationMode.MIN_MAX,
-        "ACTION": NormalizationMode.MIN_MAX,
+        "ACTION": NormalizationMode.IDENTITY,
     })
 
     # ---- stage 1: action tokenizer ----

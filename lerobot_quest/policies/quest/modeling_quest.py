@@ -24,6 +24,7 @@ from lerobot_quest.modules.task import TaskEmbedding, TextTaskEncoder
 from lerobot_quest.modules.transformer import KVCaches, Transformer
 from lerobot_quest.policies.quest.configuration_quest import QuestConfig
 from lerobot_quest.tokenizers import ActionTokenizer, make_tokenizer
+from lerobot_quest.tokenizers.normalization import ActionNormalization
 from lerobot_quest.tokenizers.pretrained import load_frozen_tokenizer
 
 
@@ -77,10 +78,13 @@ class QuestPolicy(PreTrainedPolicy):
         config.validate_features()
         if config.task_encoder != "none" and not config.task_names and dataset_meta is not None:
             config.task_names = _dataset_tasks(dataset_meta)
+        action_stats = _dataset_action_stats(dataset_meta)
         frozen = None
         if config.tokenizer_path is not None and config.pretrained_path is None:
-            frozen = load_frozen_tokenizer(config.tokenizer_path, config.tokenizer)
+            frozen = load_frozen_tokenizer(config.tokenizer_path, config.tokenizer, action_stats)
             config.tokenizer = frozen.config
+        elif config.tokenizer.normalization is None and action_stats is not None:
+            config.tokenizer.normalization = ActionNormalization.from_stats(action_stats)
         self.tokenizer: ActionTokenizer = make_tokenizer(config.tokenizer)
         if frozen is not None:
             self.tokenizer.load_state_dict(frozen.state_dict())
@@ -173,7 +177,8 @@ class QuestPolicy(PreTrainedPolicy):
         decoder.train()
         decoder.requires_grad_(True)
         sampled = torch.multinomial(logits.detach().flatten(0, 1).softmax(-1), 1).view(logits.shape[:2])
-        error = (self.tokenizer.decode(sampled) - actions).abs().mean(-1)
+        decoded = self.tokenizer.normalize(self.tokenizer.decode(sampled))
+        error = (decoded - self.tokenizer.normalize(actions)).abs().mean(-1)
         if action_is_pad is None:
             return error.mean()
         valid = (~action_is_pad).float()
@@ -224,6 +229,11 @@ def make_task_conditioning(config: QuestConfig) -> TaskEmbedding | TextTaskEncod
         config.text_feature_dim = encoder.feature_dim
         return encoder
     return None
+
+
+def _dataset_action_stats(dataset_meta) -> dict | None:
+    stats = getattr(dataset_meta, "stats", None)
+    return None if not stats else stats.get(ACTION_KEY)
 
 
 def _dataset_tasks(dataset_meta) -> list[str]:
