@@ -196,5 +196,6 @@ def test_frozen_text_encoder_conditions_on_task_strings(tmp_path):
     expected = policy.predict_action_chunk(obs)
     torch.manual_seed(5)
     assert torch.equal(loaded.predict_action_chunk(obs), expected)
-    loaded.task_encoder.extend(["stack the blocks"])  # a new task gets features from the same text model
+    obs["task"] = ["stack the blocks"] * 2  # a task never seen in training is embedded by the same text model
+    assert loaded.predict_action_chunk(obs).shape == (2, 8, 3)
     assert loaded.task_encoder.features.shape == (3, 384)

@@ -88,6 +88,7 @@ class TextTaskEncoder(_TaskConditioning):
         return self.features.shape[1]
 
     def forward(self, tasks: list[str], device: torch.device) -> Tensor:
+        self.extend(tasks)  # a text model can embed task strings it was not trained on
         return self.project(self.features[self._ids(tasks, device)]).unsqueeze(1)
 
     def extend(self, names: list[str]) -> None:
