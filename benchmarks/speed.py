@@ -1,4 +1,4 @@
-"""CPU speed benchmark: training-step time and `select_action` latency of quest, vqbet and diffusion.
+"""CPU speed benchmark: training-step time and `select_action` latency of quest, quest_vqbet, vqbet, diffusion.
 
 Every policy runs at its default (paper) sizes on the same seeded synthetic data: one base tensor per feature
 holds a few observation frames and a long action sequence per sample, and each policy's batch takes the frames
@@ -10,6 +10,7 @@ find the action queue empty (the replanning calls) are also reported apart from 
 
     .venv/bin/python benchmarks/speed.py                  # quick mode (default)
     .venv/bin/python benchmarks/speed.py --full --policies quest vqbet
+    .venv/bin/python benchmarks/speed.py --full --policies quest_vqbet vqbet --settings image
 
 Writes benchmarks/results/speed.md, speed.json and, when matplotlib is installed, speed.png.
 """
@@ -42,6 +43,8 @@ from torch import Tensor
 
 from lerobot_quest.policies.quest.configuration_quest import QuestConfig
 from lerobot_quest.policies.quest.modeling_quest import QuestPolicy
+from lerobot_quest.policies.quest_vqbet.configuration_quest_vqbet import QuestVQBeTConfig
+from lerobot_quest.policies.quest_vqbet.modeling_quest_vqbet import QuestVQBeTPolicy
 
 SEED = 0
 BATCH_SIZE = 64
@@ -90,6 +93,10 @@ SETTINGS = {
 
 def _quest(setting: Setting) -> PreTrainedPolicy:
     return QuestPolicy(_with_features(QuestConfig(task_encoder="none", device="cpu"), setting), dataset_meta=None)
+
+
+def _quest_vqbet(setting: Setting) -> PreTrainedPolicy:
+    return QuestVQBeTPolicy(_with_features(QuestVQBeTConfig(device="cpu"), setting), dataset_meta=None)
 
 
 def _vqbet(setting: Setting) -> PreTrainedPolicy:
@@ -149,6 +156,8 @@ class PolicySpec:
 
 POLICIES = {
     "quest": PolicySpec(_quest, _quest_stage2, lambda p: p._action_queue, ("state", "image", "2 cams 128")),
+    "quest_vqbet": PolicySpec(_quest_vqbet, _quest_stage2, lambda p: p._action_queue,
+                              ("state", "image", "2 cams 128")),
     "vqbet": PolicySpec(_vqbet, _vqbet_stage2, lambda p: p._queues[ACTION], ("state", "image"),
                         _vqbet_unsupported),
     "diffusion": PolicySpec(_diffusion, None, lambda p: p._queues[ACTION], ("state", "image"),
@@ -335,10 +344,11 @@ def markdown(meta: dict[str, object], rows: list[Row]) -> str:
         "",
         f"Mode `{meta['mode']}`, seed {meta['seed']}, default (paper) sizes; vqbet and diffusion use a ResNet-18 "
         "from scratch with GroupNorm. Training step = forward + backward + grad clip + the policy's preset "
-        "optimizer step (quest: AdamW, vqbet and diffusion: Adam) at batch "
+        "optimizer step (quest, quest_vqbet: AdamW; vqbet and diffusion: Adam) at batch "
         f"{meta['batch_size']}, median of {meta['train_timed_steps']} steps after "
         f"{meta['train_warmup_steps']} warm-up. Stage 1 trains the action tokenizer (quest: FSQ autoencoder, "
-        "vqbet: residual VQ-VAE), stage 2 the policy (quest: GPT prior, vqbet: GPT + heads). select_action: "
+        "quest_vqbet and vqbet: residual VQ-VAE), stage 2 the policy (quest: GPT prior, quest_vqbet and vqbet: GPT + "
+        "heads; quest_vqbet replans every step and so every call is a replanning call). select_action: "
         f"batch 1, {meta['select_action_calls']} calls after `reset()`; replanning calls are those that find "
         "the action queue empty.",
         "",

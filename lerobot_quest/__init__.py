@@ -2,5 +2,6 @@
 
 from lerobot_quest import envs, optim  # noqa: F401  (registers env and scheduler types)
 from lerobot_quest.policies.quest import QuestConfig
+from lerobot_quest.policies.quest_vqbet import QuestVQBeTConfig
 
-__all__ = ["QuestConfig"]
+__all__ = ["QuestConfig", "QuestVQBeTConfig"]

@@ -18,7 +18,7 @@ CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 @pytest.mark.parametrize("path", sorted((CONFIGS / "policy").glob("*.yaml")), ids=lambda p: p.stem)
 def test_policy_preset_decodes(path: Path):
     config = draccus.decode(PreTrainedConfig, yaml.safe_load(path.read_text()))
-    assert config.type == "quest"
+    assert config.type in ("quest", "quest_vqbet")
     config.tokenizer.validate()
 
 

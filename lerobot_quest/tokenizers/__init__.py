@@ -2,5 +2,7 @@
 
 from lerobot_quest.tokenizers.base import ActionTokenizer, ActionTokenizerConfig, make_tokenizer
 from lerobot_quest.tokenizers.fsq import FSQSkillTokenizer, FSQTokenizerConfig
+from lerobot_quest.tokenizers.residual_vq import ResidualVQTokenizer, ResidualVQTokenizerConfig
 
-__all__ = ["ActionTokenizer", "ActionTokenizerConfig", "FSQSkillTokenizer", "FSQTokenizerConfig", "make_tokenizer"]
+__all__ = ["ActionTokenizer", "ActionTokenizerConfig", "FSQSkillTokenizer", "FSQTokenizerConfig",
+           "ResidualVQTokenizer", "ResidualVQTokenizerConfig", "make_tokenizer"]

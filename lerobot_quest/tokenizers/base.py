@@ -85,6 +85,16 @@ class ActionTokenizer(nn.Module, abc.ABC):
     def tokens_per_chunk(self) -> int:
         """Length of the flat code sequence for one chunk."""
 
+    @property
+    def token_steps(self) -> list[int]:
+        """First action step each code of the flat sequence summarises (codes follow the chunk in order)."""
+        return [i * self.chunk_size // self.tokens_per_chunk for i in range(self.tokens_per_chunk)]
+
+    @property
+    def token_layers(self) -> list[int]:
+        """Quantiser depth of each code (0 = primary); all 0 for single-layer quantisers."""
+        return [0] * self.tokens_per_chunk
+
     @abc.abstractmethod
     def encode(self, actions: Tensor) -> Tensor:
         """Raw actions (B, chunk_size, action_dim) -> codes (B, tokens_per_chunk) long."""

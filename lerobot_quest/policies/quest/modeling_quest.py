@@ -9,7 +9,6 @@ saved in every checkpoint and `--resume=true` continues in the right stage.
 from __future__ import annotations
 
 from collections import deque
-from pathlib import Path
 
 import torch
 import torch.nn.functional as F
@@ -19,13 +18,10 @@ from torch import Tensor, nn
 
 from lerobot_quest.modules.features import ACTION_KEY, check_finite
 from lerobot_quest.modules.observation import ObservationEncoder
-from lerobot_quest.modules.rng import new_seed, seeded_step
 from lerobot_quest.modules.task import TaskEmbedding, TextTaskEncoder
 from lerobot_quest.modules.transformer import KVCaches, Transformer
 from lerobot_quest.policies.quest.configuration_quest import QuestConfig
-from lerobot_quest.tokenizers import ActionTokenizer, make_tokenizer
-from lerobot_quest.tokenizers.normalization import ActionNormalization
-from lerobot_quest.tokenizers.pretrained import load_frozen_tokenizer
+from lerobot_quest.policies.two_stage import TwoStageMixin
 
 
 class SkillPrior(nn.Module):
@@ -69,7 +65,7 @@ class SkillPrior(nn.Module):
         return torch.cat(codes, dim=1)
 
 
-class QuestPolicy(PreTrainedPolicy):
+class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
     config_class = QuestConfig
     name = "quest"
 
@@ -78,16 +74,7 @@ class QuestPolicy(PreTrainedPolicy):
         config.validate_features()
         if config.task_encoder != "none" and not config.task_names and dataset_meta is not None:
             config.task_names = _dataset_tasks(dataset_meta)
-        action_stats = _dataset_action_stats(dataset_meta)
-        frozen = None
-        if config.tokenizer_path is not None and config.pretrained_path is None:
-            frozen = load_frozen_tokenizer(config.tokenizer_path, config.tokenizer, action_stats)
-            config.tokenizer = frozen.config
-        elif config.tokenizer.normalization is None and action_stats is not None:
-            config.tokenizer.normalization = ActionNormalization.from_stats(action_stats)
-        self.tokenizer: ActionTokenizer = make_tokenizer(config.tokenizer)
-        if frozen is not None:
-            self.tokenizer.load_state_dict(frozen.state_dict())
+        self._init_two_stage(dataset_meta)
         self.observation_encoder = ObservationEncoder(
             config.input_features, config.embed_dim, config.image_feature_dim, config.low_dim_feature_dim,
             config.resnet_layers, config.num_keypoints, config.random_shift)
@@ -95,9 +82,6 @@ class QuestPolicy(PreTrainedPolicy):
         context_len = config.n_obs_steps + (self.task_encoder is not None)
         self.prior = SkillPrior(self.tokenizer.codebook_size, self.tokenizer.tokens_per_chunk, context_len,
                                 config.embed_dim, config.n_layers, config.n_heads, config.dropout)
-        # Optimizer steps taken so far in this policy's life; decides the training stage and is checkpointed.
-        self.register_buffer("training_step", torch.zeros((), dtype=torch.long))
-        self.register_buffer("rng_seed", new_seed())
         self.reset()
 
     @classmethod
@@ -109,29 +93,10 @@ class QuestPolicy(PreTrainedPolicy):
             policy.config.task_names = list(policy.task_encoder.index)
         return policy
 
-    def _save_pretrained(self, save_directory, *args, **kwargs) -> None:
-        """Also write the tokenizer on its own (`tokenizer/`), reusable with `--policy.tokenizer_path`."""
-        super()._save_pretrained(save_directory, *args, **kwargs)
-        self.tokenizer.save_pretrained(Path(save_directory) / "tokenizer")
-
     # ---- training ------------------------------------------------------------------------------------
-
-    @property
-    def in_tokenizer_stage(self) -> bool:
-        return self.config.tokenizer_path is None and int(self.training_step) < self.config.tokenizer_steps
 
     def get_optim_params(self):
         return self.parameters()
-
-    def update(self) -> None:
-        """Called by lerobot-train after every optimizer step."""
-        self.training_step += 1
-
-    def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
-        if not self.training:
-            return self._loss(batch)
-        with seeded_step(self.rng_seed, self.training_step):
-            return self._loss(batch)
 
     def _loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         if ACTION_KEY not in batch:
@@ -164,8 +129,7 @@ class QuestPolicy(PreTrainedPolicy):
         """A code counts unless its whole block of actions lies past the end of the episode."""
         if action_is_pad is None:
             return torch.ones_like(codes, dtype=torch.float32)
-        block = self.tokenizer.chunk_size // self.tokenizer.tokens_per_chunk
-        starts = torch.arange(0, self.tokenizer.tokens_per_chunk, device=codes.device) * block
+        starts = torch.tensor(self.tokenizer.token_steps, device=codes.device)
         return (~action_is_pad[:, starts]).float()
 
     def _decoder_finetune_l1(self, logits: Tensor, actions: Tensor, action_is_pad: Tensor | None) -> Tensor:
@@ -229,11 +193,6 @@ def make_task_conditioning(config: QuestConfig) -> TaskEmbedding | TextTaskEncod
         config.text_feature_dim = encoder.feature_dim
         return encoder
     return None
-
-
-def _dataset_action_stats(dataset_meta) -> dict | None:
-    stats = getattr(dataset_meta, "stats", None)
-    return None if not stats else stats.get(ACTION_KEY)
 
 
 def _dataset_tasks(dataset_meta) -> list[str]:
