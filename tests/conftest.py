@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -60,4 +61,22 @@ def trained_quest(tmp_path_factory, metaworld_dataset) -> Path:
 
 def load_json(path: Path) -> dict:
     return json.loads(Path(path).read_text())
+
+
+def eval_on_metaworld(policy_dir: Path, output_dir: Path) -> dict:
+    """Two short episodes of the real lerobot-eval on state MetaWorld; returns its overall metrics."""
+    run_cli("lerobot-eval", f"--policy.path={policy_dir}", "--env.type=metaworld_state", "--env.task=reach-v3",
+            "--env.episode_length=20", "--env.image_size=32", "--eval.n_episodes=2", "--eval.batch_size=2",
+            "--eval.use_async_envs=false", f"--output_dir={output_dir}", "--policy.device=cpu")
+    return load_json(output_dir / "eval_info.json")["overall"]
+
+
+def assert_tokenizer_frozen(tokenizer_dir: Path, run_dir: Path) -> None:
+    """The tokenizer in the run's final checkpoint is bit-identical to the one it was given."""
+    from safetensors.torch import load_file
+
+    before = load_file(tokenizer_dir / "model.safetensors")
+    after = load_file(run_dir / "checkpoints" / "last" / "pretrained_model" / "model.safetensors")
+    for key, value in before.items():
+        assert torch.equal(after[f"tokenizer.{key}"], value), key
 

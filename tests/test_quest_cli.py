@@ -11,7 +11,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from tests.conftest import TINY_QUEST, load_json, run_cli, train
+from tests.conftest import TINY_QUEST, eval_on_metaworld, load_json, run_cli, train
 
 
 def test_plugin_is_discovered_in_a_fresh_process():
@@ -34,11 +34,8 @@ def test_train_both_stages_then_eval(trained_quest, tmp_path):
     assert config["task_names"] == ["Press a button", "Reach a goal position"]
     assert (final / "tokenizer" / "model.safetensors").is_file()
 
-    run_cli("lerobot-eval", f"--policy.path={final}", "--env.type=metaworld_state", "--env.task=reach-v3",
-            "--env.episode_length=20", "--env.image_size=32", "--eval.n_episodes=2", "--eval.batch_size=2",
-            "--eval.use_async_envs=false", f"--output_dir={tmp_path / 'eval'}", "--policy.device=cpu")
-    info = load_json(tmp_path / "eval" / "eval_info.json")
-    assert info["overall"]["n_episodes"] == 2 and 0.0 <= info["overall"]["pc_success"] <= 100.0
+    overall = eval_on_metaworld(final, tmp_path / "eval")
+    assert overall["n_episodes"] == 2 and 0.0 <= overall["pc_success"] <= 100.0
 
 
 def test_stage_switch_shows_in_logs(metaworld_dataset, tmp_path):

@@ -10,7 +10,7 @@ from safetensors.torch import load_file
 from lerobot_quest.policies.quest.configuration_quest import QuestConfig
 from lerobot_quest.policies.quest.modeling_quest import QuestPolicy
 from lerobot_quest.tokenizers import ActionTokenizer, FSQSkillTokenizer, FSQTokenizerConfig
-from tests.conftest import TINY_QUEST, load_json, train
+from tests.conftest import TINY_QUEST, assert_tokenizer_frozen, load_json, train
 
 CAMERAS = {"observation.images.front": PolicyFeature(FeatureType.VISUAL, (3, 32, 32)),
            "observation.images.wrist": PolicyFeature(FeatureType.VISUAL, (3, 32, 32))}
@@ -140,13 +140,10 @@ def test_trained_checkpoint_exposes_its_tokenizer(trained_quest):
 
 def test_frozen_tokenizer_path_skips_stage_one_and_stays_unchanged(trained_quest, metaworld_dataset, tmp_path):
     tokenizer_dir = trained_quest / "checkpoints" / "last" / "pretrained_model" / "tokenizer"
-    before = load_file(tokenizer_dir / "model.safetensors")
     proc = train(metaworld_dataset, tmp_path / "run", *TINY_QUEST, f"--policy.tokenizer_path={tokenizer_dir}",
                  "--steps=3", "--save_freq=3")
     assert "stage:1.000" not in proc.stdout + proc.stderr
-    after = load_file(tmp_path / "run" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors")
-    for key, value in before.items():
-        assert torch.equal(after[f"tokenizer.{key}"], value), key
+    assert_tokenizer_frozen(tokenizer_dir, tmp_path / "run")
 
 
 def test_tokenizer_with_wrong_action_dim_is_refused(metaworld_dataset, tmp_path):

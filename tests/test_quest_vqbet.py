@@ -19,7 +19,7 @@ from safetensors.torch import load_file
 from lerobot_quest.policies.quest_vqbet.configuration_quest_vqbet import QuestVQBeTConfig
 from lerobot_quest.policies.quest_vqbet.modeling_quest_vqbet import QuestVQBeTPolicy
 from lerobot_quest.tokenizers import ActionTokenizer, ResidualVQTokenizer, ResidualVQTokenizerConfig, make_tokenizer
-from tests.conftest import load_json, run_cli, train
+from tests.conftest import assert_tokenizer_frozen, eval_on_metaworld, load_json, run_cli, train
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "policy"
 
@@ -420,11 +420,8 @@ def test_train_both_stages_then_eval(trained_vqbet, tmp_path):
     assert config["type"] == "quest_vqbet" and config["tokenizer"]["type"] == "rvq"
     assert (final / "tokenizer" / "model.safetensors").is_file()
 
-    run_cli("lerobot-eval", f"--policy.path={final}", "--env.type=metaworld_state", "--env.task=reach-v3",
-            "--env.episode_length=20", "--env.image_size=32", "--eval.n_episodes=2", "--eval.batch_size=2",
-            "--eval.use_async_envs=false", f"--output_dir={tmp_path / 'eval'}", "--policy.device=cpu")
-    info = load_json(tmp_path / "eval" / "eval_info.json")
-    assert info["overall"]["n_episodes"] == 2 and 0.0 <= info["overall"]["pc_success"] <= 100.0
+    overall = eval_on_metaworld(final, tmp_path / "eval")
+    assert overall["n_episodes"] == 2 and 0.0 <= overall["pc_success"] <= 100.0
 
 
 def test_resume_across_the_stage_switch_matches_an_uninterrupted_run(trained_vqbet, tmp_path):
@@ -484,13 +481,10 @@ def test_goal_conditioned_state_only_training(tmp_path):
 
 def test_pretrained_tokenizer_skips_stage_one_and_stays_frozen(trained_vqbet, metaworld_dataset, tmp_path):
     tokenizer_dir = trained_vqbet / "checkpoints" / "last" / "pretrained_model" / "tokenizer"
-    before = load_file(tokenizer_dir / "model.safetensors")
     proc = train(metaworld_dataset, tmp_path / "run", *TINY_VQBET, f"--policy.tokenizer_path={tokenizer_dir}",
                  "--steps=2", "--save_freq=2")
     assert "stage:1.000" not in proc.stdout + proc.stderr
-    after = load_file(tmp_path / "run" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors")
-    for key, value in before.items():
-        assert torch.equal(after[f"tokenizer.{key}"], value), key
+    assert_tokenizer_frozen(tokenizer_dir, tmp_path / "run")
 
 
 def test_quest_trains_with_the_rvq_tokenizer_by_configuration(metaworld_dataset, tmp_path):
