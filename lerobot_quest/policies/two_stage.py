@@ -6,13 +6,54 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
+from lerobot.optim.optimizers import AdamWConfig
 from torch import Tensor
 
 from lerobot_quest.modules.features import ACTION_KEY
 from lerobot_quest.modules.rng import new_seed, seeded_step
+from lerobot_quest.optim import TwoStageCosineSchedulerConfig
 from lerobot_quest.tokenizers import ActionTokenizer, make_tokenizer
 from lerobot_quest.tokenizers.normalization import ActionNormalization
 from lerobot_quest.tokenizers.pretrained import load_frozen_tokenizer
+
+
+class TwoStageConfigMixin:
+    """Mix into a PreTrainedConfig (before it in the bases) with fields `tokenizer`, `tokenizer_path`,
+    `tokenizer_steps`, `n_obs_steps` and the `optimizer_*` / `scheduler_min_lr_ratio` presets."""
+
+    @property
+    def trains_tokenizer(self) -> bool:
+        """Whether this run starts with stage 1: not when the tokenizer comes from a path or a checkpoint."""
+        return self.tokenizer_path is None and self.pretrained_path is None and self.tokenizer_steps > 0
+
+    @property
+    def observation_delta_indices(self) -> list[int]:
+        return list(range(1 - self.n_obs_steps, 1))
+
+    @property
+    def reward_delta_indices(self) -> None:
+        return None
+
+    def get_optimizer_preset(self) -> AdamWConfig:
+        return AdamWConfig(lr=self.optimizer_lr, betas=self.optimizer_betas,
+                           weight_decay=self.optimizer_weight_decay, grad_clip_norm=self.optimizer_grad_clip_norm)
+
+    def get_scheduler_preset(self) -> TwoStageCosineSchedulerConfig:
+        return TwoStageCosineSchedulerConfig(stage1_steps=self.tokenizer_steps if self.trains_tokenizer else 0,
+                                             min_lr_ratio=self.scheduler_min_lr_ratio)
+
+    def _validate_actions(self) -> None:
+        """The dataset has an action feature, and the tokenizer's action_dim is (or is set to) its size."""
+        if self.tokenizer_steps < 0:
+            raise ValueError(f"policy.tokenizer_steps must be >= 0, got {self.tokenizer_steps}")
+        if self.output_features is None or ACTION_KEY not in self.output_features:
+            raise ValueError(f"{self.type} needs an 'action' feature in the dataset (none found among its features)")
+        action_dim = self.output_features[ACTION_KEY].shape[0]
+        if self.tokenizer.action_dim is None:
+            self.tokenizer.action_dim = action_dim
+        elif self.tokenizer.action_dim != action_dim:
+            raise ValueError(f"policy.tokenizer.action_dim ({self.tokenizer.action_dim}) does not match the "
+                             f"dataset's action dimension ({action_dim})")
 
 
 class TwoStageMixin:

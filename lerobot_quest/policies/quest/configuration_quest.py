@@ -9,10 +9,8 @@ from dataclasses import dataclass, field
 
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import FeatureType, NormalizationMode
-from lerobot.optim.optimizers import AdamWConfig
 
-from lerobot_quest.modules.features import ACTION_KEY
-from lerobot_quest.optim import TwoStageCosineSchedulerConfig
+from lerobot_quest.policies.two_stage import TwoStageConfigMixin
 from lerobot_quest.tokenizers import ActionTokenizerConfig, FSQTokenizerConfig
 
 TASK_ENCODERS = ("embedding", "text", "none")
@@ -20,7 +18,7 @@ TASK_ENCODERS = ("embedding", "text", "none")
 
 @PreTrainedConfig.register_subclass("quest")
 @dataclass
-class QuestConfig(PreTrainedConfig):
+class QuestConfig(TwoStageConfigMixin, PreTrainedConfig):
     # ---- inputs / outputs ----
     # Observation frames per prediction (the authors use 1); each frame becomes one observation token.
     n_obs_steps: int = 1
@@ -94,45 +92,15 @@ class QuestConfig(PreTrainedConfig):
             raise ValueError(f"policy.n_obs_steps must be >= 1, got {self.n_obs_steps}")
         if self.top_k < 1 or self.temperature <= 0:
             raise ValueError("policy.top_k must be >= 1 and policy.temperature > 0")
-        if self.tokenizer_steps < 0:
-            raise ValueError(f"policy.tokenizer_steps must be >= 0, got {self.tokenizer_steps}")
-        self._validate_dataset_features()
-
-    @property
-    def trains_tokenizer(self) -> bool:
-        """Whether this run starts with stage 1: not when the tokenizer comes from a path or a checkpoint."""
-        return self.tokenizer_path is None and self.pretrained_path is None and self.tokenizer_steps > 0
-
-    @property
-    def observation_delta_indices(self) -> list[int]:
-        return list(range(1 - self.n_obs_steps, 1))
+        self._validate_actions()
+        self._validate_observations()
 
     @property
     def action_delta_indices(self) -> list[int]:
         return list(range(self.tokenizer.chunk_size))
 
-    @property
-    def reward_delta_indices(self) -> None:
-        return None
-
-    def get_optimizer_preset(self) -> AdamWConfig:
-        return AdamWConfig(lr=self.optimizer_lr, betas=self.optimizer_betas,
-                           weight_decay=self.optimizer_weight_decay, grad_clip_norm=self.optimizer_grad_clip_norm)
-
-    def get_scheduler_preset(self) -> TwoStageCosineSchedulerConfig:
-        return TwoStageCosineSchedulerConfig(stage1_steps=self.tokenizer_steps if self.trains_tokenizer else 0,
-                                             min_lr_ratio=self.scheduler_min_lr_ratio)
-
-    def _validate_dataset_features(self) -> None:
-        if self.output_features is None or ACTION_KEY not in self.output_features:
-            raise ValueError("quest needs an 'action' feature in the dataset (none found among its features)")
+    def _validate_observations(self) -> None:
         if not any(ft.type in (FeatureType.VISUAL, FeatureType.STATE, FeatureType.ENV)
                    for ft in (self.input_features or {}).values()):
             raise ValueError("quest needs at least one observation feature: observation.image, "
                              "observation.images.*, observation.state or observation.environment_state")
-        action_dim = self.output_features[ACTION_KEY].shape[0]
-        if self.tokenizer.action_dim is None:
-            self.tokenizer.action_dim = action_dim
-        elif self.tokenizer.action_dim != action_dim:
-            raise ValueError(f"policy.tokenizer.action_dim ({self.tokenizer.action_dim}) does not match the "
-                             f"dataset's action dimension ({action_dim})")

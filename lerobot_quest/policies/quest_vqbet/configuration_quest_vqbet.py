@@ -23,10 +23,8 @@ from dataclasses import dataclass, field
 
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import FeatureType, NormalizationMode
-from lerobot.optim.optimizers import AdamWConfig
 
-from lerobot_quest.modules.features import ACTION_KEY
-from lerobot_quest.optim import TwoStageCosineSchedulerConfig
+from lerobot_quest.policies.two_stage import TwoStageConfigMixin
 from lerobot_quest.tokenizers import ActionTokenizerConfig, ResidualVQTokenizerConfig
 
 OBSERVATION_TYPES = (FeatureType.VISUAL, FeatureType.STATE, FeatureType.ENV)
@@ -34,7 +32,7 @@ OBSERVATION_TYPES = (FeatureType.VISUAL, FeatureType.STATE, FeatureType.ENV)
 
 @PreTrainedConfig.register_subclass("quest_vqbet")
 @dataclass
-class QuestVQBeTConfig(PreTrainedConfig):
+class QuestVQBeTConfig(TwoStageConfigMixin, PreTrainedConfig):
     # ---- inputs / outputs ----
     # Observation window: frames t-n+1..t, one token each. Every window position predicts the chunk that
     # starts there (the authors' sequence-to-sequence training); acting uses the last position's chunk.
@@ -133,13 +131,10 @@ class QuestVQBeTConfig(PreTrainedConfig):
         for name in ("focal_gamma", "code_loss_weight", "beta", "offset_loss_weight"):
             if getattr(self, name) < 0:
                 raise ValueError(f"policy.{name} must be >= 0, got {getattr(self, name)}")
-        if self.tokenizer_steps < 0:
-            raise ValueError(f"policy.tokenizer_steps must be >= 0, got {self.tokenizer_steps}")
-        self._validate_dataset_features()
+        self._validate_actions()
+        self._validate_observations()
 
-    def _validate_dataset_features(self) -> None:
-        if self.output_features is None or ACTION_KEY not in self.output_features:
-            raise ValueError("quest_vqbet needs an 'action' feature in the dataset (none found among its features)")
+    def _validate_observations(self) -> None:
         inputs = self.input_features or {}
         for key in self.goal_features:
             if key not in inputs:
@@ -159,39 +154,13 @@ class QuestVQBeTConfig(PreTrainedConfig):
             raise ValueError("quest_vqbet needs at least one observation feature besides the goal features: "
                              "observation.image, observation.images.*, observation.state or "
                              "observation.environment_state")
-        action_dim = self.output_features[ACTION_KEY].shape[0]
-        if self.tokenizer.action_dim is None:
-            self.tokenizer.action_dim = action_dim
-        elif self.tokenizer.action_dim != action_dim:
-            raise ValueError(f"policy.tokenizer.action_dim ({self.tokenizer.action_dim}) does not match the "
-                             f"dataset's action dimension ({action_dim})")
 
     @property
     def chunk_size(self) -> int:
         return self.tokenizer.chunk_size
 
     @property
-    def trains_tokenizer(self) -> bool:
-        """Whether this run starts with stage 1: not when the tokenizer comes from a path or a checkpoint."""
-        return self.tokenizer_path is None and self.pretrained_path is None and self.tokenizer_steps > 0
-
-    @property
-    def observation_delta_indices(self) -> list[int]:
-        return list(range(1 - self.n_obs_steps, 1))
-
-    @property
     def action_delta_indices(self) -> list[int]:
         """The chunk of every window position: actions t-n+1 .. t+chunk_size-1."""
         return list(range(1 - self.n_obs_steps, self.tokenizer.chunk_size))
 
-    @property
-    def reward_delta_indices(self) -> None:
-        return None
-
-    def get_optimizer_preset(self) -> AdamWConfig:
-        return AdamWConfig(lr=self.optimizer_lr, betas=self.optimizer_betas,
-                           weight_decay=self.optimizer_weight_decay, grad_clip_norm=self.optimizer_grad_clip_norm)
-
-    def get_scheduler_preset(self) -> TwoStageCosineSchedulerConfig:
-        return TwoStageCosineSchedulerConfig(stage1_steps=self.tokenizer_steps if self.trains_tokenizer else 0,
-                                             min_lr_ratio=self.scheduler_min_lr_ratio)
