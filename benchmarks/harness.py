@@ -1,0 +1,137 @@
+"""Shared parts of the quality benchmarks: train with the real `lerobot-train`, evaluate with LeRobot's own
+evaluator (`eval_policy_all`, the function `lerobot-eval` calls, here without rendering videos), report.
+
+Each benchmark script trains every peer on the same dataset with the same step budget and batch size, then
+evaluates every checkpoint on the same seeded episodes.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import os
+import platform
+import re
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+import torch
+
+RESULTS_DIR = Path(__file__).parent / "results"
+BIN = Path(sys.executable).parent
+ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+# lerobot-train's periodic log line, e.g. "step:200 smpl:6K ep:30 epch:1.2 loss:0.123 grdn:1.5 lr:1.0e-04
+# updt_s:0.150 data_s:0.060"
+_LOG_LINE = re.compile(r"step:(?P<step>\S+) .*?loss:(?P<loss>\S+) .*?updt_s:(?P<updt>\S+) data_s:(?P<data>\S+)")
+
+
+@dataclass
+class TrainResult:
+    checkpoint: Path
+    wall_s: float
+    final_loss: float | None  # the last logged training loss (averaged over the last log window)
+    update_s: float | None  # median logged time of one update (forward, backward, optimizer)
+
+
+def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, batch_size: int, seed: int,
+          log_freq: int = 50) -> TrainResult:
+    """One `lerobot-train` run; its full log is kept in `output_dir/train.log`."""
+    checkpoint = output_dir / "checkpoints" / "last" / "pretrained_model"
+    log_path = output_dir.parent / f"{output_dir.name}.train.log"
+    cmd = [str(BIN / "lerobot-train"), *policy_args, f"--dataset.repo_id=local/{dataset.name}",
+           f"--dataset.root={dataset}", f"--output_dir={output_dir}", f"--steps={steps}",
+           f"--batch_size={batch_size}", f"--save_freq={steps}", f"--log_freq={log_freq}", "--num_workers=0",
+           f"--seed={seed}", "--wandb.enable=false", "--policy.device=cpu", "--policy.push_to_hub=false"]
+    start = time.perf_counter()
+    with open(log_path, "w") as log:
+        proc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env=ENV)
+    wall = time.perf_counter() - start
+    text = log_path.read_text()
+    if proc.returncode != 0 or not checkpoint.is_dir():
+        raise RuntimeError(f"lerobot-train failed ({proc.returncode}); see {log_path}:\n{text[-3000:]}")
+    matches = list(_LOG_LINE.finditer(text))
+    updates = [float(m["updt"]) for m in matches]
+    return TrainResult(checkpoint, wall, float(matches[-1]["loss"]) if matches else None,
+                       statistics.median(updates) if updates else None)
+
+
+def evaluate(policy_dir: Path, env_cfg, n_episodes: int, batch_size: int, seed: int) -> dict:
+    """LeRobot's evaluation of a saved policy (as `lerobot-eval`, minus its 10 rendered videos)."""
+    import lerobot_policy_quest  # noqa: F401  (registers quest, quest_vqbet and the envs, as LeRobot's plugin scan does)
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.envs.factory import make_env, make_env_pre_post_processors
+    from lerobot.envs.utils import close_envs
+    from lerobot.policies.factory import make_policy, make_pre_post_processors
+    from lerobot.scripts.lerobot_eval import eval_policy_all
+    from lerobot.utils.random_utils import set_seed
+
+    set_seed(seed)
+    policy_cfg = PreTrainedConfig.from_pretrained(policy_dir)
+    policy_cfg.pretrained_path = policy_dir
+    policy_cfg.device = "cpu"
+    envs = make_env(env_cfg, n_envs=batch_size, use_async_envs=False)
+    policy = make_policy(cfg=policy_cfg, env_cfg=env_cfg)
+    policy.eval()
+    preprocessor, postprocessor = make_pre_post_processors(
+        policy_cfg=policy_cfg, pretrained_path=policy_dir,
+        preprocessor_overrides={"device_processor": {"device": "cpu"}})
+    env_preprocessor, env_postprocessor = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=policy_cfg)
+    try:
+        with torch.no_grad():
+            return eval_policy_all(envs=envs, policy=policy, env_preprocessor=env_preprocessor,
+                                   env_postprocessor=env_postprocessor, preprocessor=preprocessor,
+                                   postprocessor=postprocessor, n_episodes=n_episodes, start_seed=seed)
+    finally:
+        close_envs(envs)
+
+
+def success_per_task(info: dict, task_names: list[str]) -> dict[str, float]:
+    """Success rate (%) per task from `eval_policy_all`'s per-task results, tasks in config order."""
+    rates = {}
+    for entry in info["per_task"]:
+        successes = entry["metrics"]["successes"]
+        rates[task_names[entry["task_id"]]] = 100.0 * sum(successes) / len(successes)
+    return rates
+
+
+def machine_info(**settings) -> dict[str, object]:
+    return {
+        "date_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "nproc": os.cpu_count(),
+        "torch": torch.__version__,
+        "lerobot": importlib.metadata.version("lerobot"),
+        **settings,
+    }
+
+
+def write_results(results_dir: Path, name: str, meta: dict, data: dict, markdown: str) -> None:
+    """`<name>.json` (everything measured) and `<name>.md` (the tables) under `results_dir`."""
+    results_dir.mkdir(parents=True, exist_ok=True)
+    payload = {"meta": meta, **{k: asdict(v) if hasattr(v, "__dataclass_fields__") else v for k, v in data.items()}}
+    (results_dir / f"{name}.json").write_text(json.dumps(payload, indent=2, default=str) + "\n")
+    (results_dir / f"{name}.md").write_text(markdown)
+    print(markdown, flush=True)
+
+
+def md_table(columns: list[str], rows: list[list[object]]) -> list[str]:
+    def cell(value: object) -> str:
+        if value is None:
+            return "–"
+        if isinstance(value, float):
+            return f"{value:.1f}" if abs(value) >= 1 else f"{value:.3g}"
+        return str(value)
+
+    return ["| " + " | ".join(columns) + " |", "|" + "|".join("---" for _ in columns) + "|",
+            *("| " + " | ".join(cell(v) for v in row) + " |" for row in rows)]
+
+
+def meta_line(meta: dict) -> str:
+    return (f"{meta['date_utc']} · {meta['platform']} · processor `{meta['processor']}` · nproc {meta['nproc']} · "
+            f"torch {meta['torch']} · lerobot {meta['lerobot']}")
