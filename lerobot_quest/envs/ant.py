@@ -17,6 +17,21 @@ Timestep 0.02 s x frame_skip 5 = 0.1 s per step: `ANT_FPS` = 10.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+from gymnasium.envs.mujoco.ant_v5 import AntEnv
+from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE
+
+from lerobot_quest.envs.multigoal import (GOAL_COLOURS, GoalProgress, add_goal_markers, add_walls,
+                                          fast_render_settings, make_vector_env, points_within)
+
 ANT_FPS = 10
 ANT_GOALS = ((0.0, 0.0), (16.0, 0.0), (0.0, 16.0), (16.0, 16.0))
 ANT_JOINTS = ["hip_1", "ankle_1", "hip_2", "ankle_2", "hip_3", "ankle_3", "hip_4", "ankle_4"]
@@ -39,3 +54,128 @@ def ant_features() -> dict:
         "observation.environment_state": {"dtype": "float32", "shape": (len(ANT_GOALS),), "names": ANT_GOAL_NAMES},
         "action": {"dtype": "float32", "shape": (ANT_ACTION_DIM,), "names": ANT_ACTUATORS},
     }
+ANT_REACH_RADIUS = 1.5
+ANT_START_RANGE = (7.0, 9.0)  # start xy uniform in [7, 9]^2, the arena's centre
+ANT_EPISODE_LENGTH = 1200
+ANT_TIMESTEP, ANT_FRAME_SKIP, ANT_TORQUE_LIMIT = 0.02, 5, 30.0
+# The authors' arena: the ring of 8x8 wall blocks around the open 3x3-block square [-4, 20]^2.
+ANT_WALL_CENTRES = [(x, y) for x in (-8, 0, 8, 16, 24) for y in (-8, 0, 8, 16, 24) if x in (-8, 24) or y in (-8, 24)]
+OBS_TYPES = ("state", "pixels_state")
+
+
+class MultimodalAntEnv(AntEnv):
+    """Ant-v5 in VQ-BeT's walled arena: reach the four corner goals in any order within 1200 steps.
+
+    Reward is +1 per newly reached goal (lerobot-eval's sum_reward = goals reached); the episode ends, with
+    `is_success`, when all four are reached. The ant is never terminated for being "unhealthy".
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": ANT_FPS}
+
+    def __init__(self, obs_type: str = "state", episode_length: int = ANT_EPISODE_LENGTH, image_size: int = 64):
+        if obs_type not in OBS_TYPES:
+            raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
+        super().__init__(frame_skip=ANT_FRAME_SKIP, terminate_when_unhealthy=False,
+                         exclude_current_positions_from_observation=False, include_cfrc_ext_in_observation=False,
+                         render_mode="rgb_array", width=image_size, height=image_size, camera_name="topview")
+        self.metadata = MultimodalAntEnv.metadata  # AntEnv overwrites it with its own
+        self.obs_type = obs_type
+        self.task_description = "reach all four corners of the arena"
+        self._max_episode_steps = episode_length
+        self.goals = np.array(ANT_GOALS)
+        self.progress = GoalProgress(len(ANT_GOALS))
+        self._steps = 0
+        spaces_dict = {
+            "agent_pos": spaces.Box(-np.inf, np.inf, (ANT_STATE_DIM,), np.float64),
+            "environment_state": spaces.Box(0.0, 1.0, (len(ANT_GOALS),), np.float64),
+        }
+        if obs_type == "pixels_state":
+            spaces_dict["pixels"] = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+        self.observation_space = spaces.Dict(spaces_dict)
+
+    def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        """Gymnasium's ant.xml with the authors' physics (timestep 0.02, direct +-30 torques), walls and goals."""
+        spec = mujoco.MjSpec.from_file(self.fullpath)
+        spec.option.timestep = ANT_TIMESTEP
+        for actuator in spec.actuators:
+            actuator.gear[0] = 1.0
+            actuator.ctrlrange = [-ANT_TORQUE_LIMIT, ANT_TORQUE_LIMIT]
+        add_walls(spec, [((x, y, 0.0), (4.0, 4.0, 4.0)) for x, y in ANT_WALL_CENTRES])
+        add_goal_markers(spec, ANT_GOALS, ANT_REACH_RADIUS, GOAL_COLOURS)
+        spec.worldbody.add_camera(name="topview", pos=[8.0, 8.0, 36.0], quat=[1, 0, 0, 0], fovy=45)
+        model = spec.compile()
+        fast_render_settings(model)
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
+        return model, mujoco.MjData(model)
+
+    def reset_model(self) -> np.ndarray:
+        noise = self._reset_noise_scale
+        qpos = self.init_qpos + self.np_random.uniform(-noise, noise, size=self.model.nq)
+        qvel = self.init_qvel + noise * self.np_random.standard_normal(self.model.nv)
+        qpos[:2] = self.np_random.uniform(*ANT_START_RANGE, size=2)
+        self.set_state(qpos, qvel)
+        return self.state
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        super().reset(seed=seed, options=options)
+        self.progress.reset()
+        self._steps = 0
+        return self._observation(), self.progress.info()
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        obs = {"agent_pos": self.state, "environment_state": self.progress.reached}
+        if self.obs_type == "pixels_state":
+            obs["pixels"] = self.render()
+        return obs
+
+    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict[str, Any]]:
+        action = np.clip(np.asarray(action, dtype=np.float64), -ANT_TORQUE_LIMIT, ANT_TORQUE_LIMIT)
+        self.do_simulation(action, self.frame_skip)
+        self._steps += 1
+        reward = float(self.progress.mark(points_within(self.data.qpos[:2], self.goals, ANT_REACH_RADIUS)))
+        terminated = self.progress.complete
+        truncated = self._steps >= self._max_episode_steps and not terminated
+        return self._observation(), reward, terminated, truncated, self.progress.info()
+
+    @property
+    def state(self) -> np.ndarray:
+        """qpos[:15] + qvel[:14], the authors' 29-d observation."""
+        return np.concatenate([self.data.qpos[:15], self.data.qvel[:14]]).astype(np.float64)
+
+
+@EnvConfig.register_subclass("ant_multimodal")
+@dataclass
+class AntMultimodalEnvConfig(EnvConfig):
+    task: str = "ant_multimodal"
+    fps: int = ANT_FPS
+    # Steps (0.1 s each) before an episode is cut off; VQ-BeT evaluates 1200.
+    episode_length: int = ANT_EPISODE_LENGTH
+    # "state": agent_pos + environment_state (goals reached); "pixels_state": also a top-down camera image.
+    obs_type: str = "state"
+    # Size of the rendered frames (eval videos, and the camera with obs_type: pixels_state).
+    image_size: int = 64
+    features: dict[str, PolicyFeature] = field(default_factory=dict)
+    features_map: dict[str, str] = field(default_factory=lambda: {
+        "action": ACTION, "agent_pos": OBS_STATE, "environment_state": OBS_ENV_STATE, "pixels": OBS_IMAGE,
+    })
+
+    def __post_init__(self) -> None:
+        if self.obs_type not in OBS_TYPES:
+            raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {self.obs_type!r}")
+        self.features = {
+            "action": PolicyFeature(type=FeatureType.ACTION, shape=(ANT_ACTION_DIM,)),
+            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(ANT_STATE_DIM,)),
+            "environment_state": PolicyFeature(type=FeatureType.ENV, shape=(len(ANT_GOALS),)),
+        }
+        if self.obs_type == "pixels_state":
+            self.features["pixels"] = PolicyFeature(type=FeatureType.VISUAL,
+                                                    shape=(self.image_size, self.image_size, 3))
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {"obs_type": self.obs_type, "episode_length": self.episode_length, "image_size": self.image_size}
+
+    def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
+        return {"ant_multimodal": {0: make_vector_env(lambda: MultimodalAntEnv(**self.gym_kwargs), n_envs,
+                                                      use_async_envs)}}

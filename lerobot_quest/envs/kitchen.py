@@ -16,6 +16,20 @@ rounding changes nothing but the timestamps.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium_robotics.envs.franka_kitchen.kitchen_env import OBS_ELEMENT_INDICES, KitchenEnv
+from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig
+from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
+
+from lerobot_quest.envs.multigoal import GoalProgress, fast_render_settings, make_vector_env
+
 OBS_TYPES = ("state", "pixels_state")
 KITCHEN_FPS = 12
 KITCHEN_ROBOT_NAMES = [f"panda0_joint{i}" for i in range(1, 8)] + ["r_gripper_finger_joint", "l_gripper_finger_joint"]
@@ -35,6 +49,8 @@ KITCHEN_OBS59_OBJECT_QPOS = slice(18, 39)
 KITCHEN_TASKS = ("microwave", "kettle", "light switch", "slide cabinet", "hinge cabinet", "top burner",
                  "bottom burner")
 KITCHEN_DEFAULT_IMAGE_SIZE = 112  # VQ-BeT's image-kitchen resolution
+# Which entries of `observation.state` each task is judged on (gymnasium-robotics' own table, qpos indices).
+KITCHEN_TASK_INDICES = {task: OBS_ELEMENT_INDICES[task] for task in KITCHEN_TASKS}
 
 
 def kitchen_features(obs_type: str = "state", image_size: int = KITCHEN_DEFAULT_IMAGE_SIZE) -> dict:
@@ -49,3 +65,114 @@ def kitchen_features(obs_type: str = "state", image_size: int = KITCHEN_DEFAULT_
         features["observation.image"] = {"dtype": "image", "shape": (image_size, image_size, 3),
                                          "names": ["height", "width", "channel"]}
     return features
+DEFAULT_EPISODE_LENGTH = 280  # FrankaKitchen-v1's and VQ-BeT's limit
+
+
+class KitchenStateEnv(gym.Env):
+    """FrankaKitchen-v1 with the 30-d state above; reward = tasks newly completed this step, in any order."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": KITCHEN_FPS}
+
+    def __init__(self, tasks: Sequence[str] = KITCHEN_TASKS, obs_type: str = "state",
+                 episode_length: int = DEFAULT_EPISODE_LENGTH, image_size: int = KITCHEN_DEFAULT_IMAGE_SIZE):
+        super().__init__()
+        if obs_type not in OBS_TYPES:
+            raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
+        self.tasks = check_tasks(tasks)
+        self.obs_type = obs_type
+        self.task_description = ", ".join(self.tasks)
+        self._max_episode_steps = episode_length
+        self._env = KitchenEnv(tasks_to_complete=list(self.tasks), render_mode="rgb_array", width=image_size,
+                               height=image_size)
+        fast_render_settings(self._env.model)
+        self.progress = GoalProgress(len(self.tasks))
+        self._steps = 0
+        spaces_dict = {"agent_pos": spaces.Box(-np.inf, np.inf, (KITCHEN_STATE_DIM,), np.float64)}
+        if obs_type == "pixels_state":
+            spaces_dict["pixels"] = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+        self.observation_space = spaces.Dict(spaces_dict)
+        self.action_space = spaces.Box(-1.0, 1.0, (KITCHEN_ACTION_DIM,), np.float32)
+
+    def _observation(self, raw: dict) -> dict[str, np.ndarray]:
+        obs59 = raw["observation"]
+        obs = {"agent_pos": np.concatenate([obs59[KITCHEN_OBS59_ROBOT_QPOS], obs59[KITCHEN_OBS59_OBJECT_QPOS]])}
+        if self.obs_type == "pixels_state":
+            obs["pixels"] = self.render()
+        return obs
+
+    def _info(self) -> dict[str, Any]:
+        return {**self.progress.info(), "tasks_completed": [self.tasks[i] for i in self.progress.order]}
+
+    def render(self) -> np.ndarray:
+        return self._env.render()
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        super().reset(seed=seed)
+        raw, _ = self._env.reset(seed=seed)
+        self.progress.reset()
+        self._steps = 0
+        return self._observation(raw), self._info()
+
+    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict[str, Any]]:
+        action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        raw, _, _, _, info = self._env.step(action)
+        self._steps += 1
+        reward = float(self.progress.mark(self.tasks.index(task) for task in info["step_task_completions"]))
+        terminated = self.progress.complete
+        truncated = self._steps >= self._max_episode_steps and not terminated
+        return self._observation(raw), reward, terminated, truncated, self._info()
+
+    def set_joint_positions(self, qpos: np.ndarray) -> None:
+        """Set the 30 joint positions (robot + objects) directly, e.g. to put a task's object at its goal."""
+        self._env.robot_env.set_state(np.asarray(qpos, dtype=np.float64), self._env.data.qvel.copy())
+
+    def close(self) -> None:
+        self._env.close()
+
+
+def check_tasks(tasks: Sequence[str]) -> tuple[str, ...]:
+    """The requested kitchen tasks, validated (a non-empty subset of `KITCHEN_TASKS`, no repeats)."""
+    tasks = tuple(tasks)
+    unknown = [t for t in tasks if t not in KITCHEN_TASKS]
+    if not tasks or unknown or len(set(tasks)) != len(tasks):
+        raise ValueError(f"env.tasks must be distinct names from {list(KITCHEN_TASKS)}, got {list(tasks)}")
+    return tasks
+
+
+@EnvConfig.register_subclass("kitchen")
+@dataclass
+class KitchenEnvConfig(EnvConfig):
+    task: str = "franka_kitchen"
+    # Tasks the episode asks for, in any order (VQ-BeT evaluates on all seven; its demos each complete four).
+    tasks: list[str] = field(default_factory=lambda: list(KITCHEN_TASKS))
+    fps: int = KITCHEN_FPS
+    # Steps (0.08 s each) before an episode is cut off.
+    episode_length: int = DEFAULT_EPISODE_LENGTH
+    # "state": the 30-d joint positions; "pixels_state": also a camera image (shadows and reflections off).
+    obs_type: str = "state"
+    # Size of the rendered frames (eval videos, and the camera with obs_type: pixels_state).
+    image_size: int = KITCHEN_DEFAULT_IMAGE_SIZE
+    features: dict[str, PolicyFeature] = field(default_factory=dict)
+    features_map: dict[str, str] = field(default_factory=lambda: {
+        "action": ACTION, "agent_pos": OBS_STATE, "pixels": OBS_IMAGE,
+    })
+
+    def __post_init__(self) -> None:
+        if self.obs_type not in OBS_TYPES:
+            raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {self.obs_type!r}")
+        check_tasks(self.tasks)
+        self.features = {
+            "action": PolicyFeature(type=FeatureType.ACTION, shape=(KITCHEN_ACTION_DIM,)),
+            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(KITCHEN_STATE_DIM,)),
+        }
+        if self.obs_type == "pixels_state":
+            self.features["pixels"] = PolicyFeature(type=FeatureType.VISUAL,
+                                                    shape=(self.image_size, self.image_size, 3))
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {"tasks": list(self.tasks), "obs_type": self.obs_type, "episode_length": self.episode_length,
+                "image_size": self.image_size}
+
+    def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
+        return {"kitchen": {0: make_vector_env(lambda: KitchenStateEnv(**self.gym_kwargs), n_envs, use_async_envs)}}

@@ -14,6 +14,23 @@ One control step holds the action for `MAZE_FRAME_SKIP` physics steps: 0.1 s, `M
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import gymnasium_robotics
+import mujoco
+import numpy as np
+from gymnasium import spaces
+from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
+from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE
+
+from lerobot_quest.envs.multigoal import (GOAL_COLOURS, GoalProgress, add_goal_markers, add_walls,
+                                          fast_render_settings, make_vector_env, points_within)
+
 MAZE_FRAME_SKIP = 10
 MAZE_FPS = 10
 MAZE_GOALS = ((-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0))
@@ -28,3 +45,149 @@ def maze_features() -> dict:
         "observation.environment_state": {"dtype": "float32", "shape": (len(MAZE_GOALS),), "names": MAZE_GOAL_NAMES},
         "action": {"dtype": "float32", "shape": (MAZE_ACTION_DIM,), "names": ["fx", "fy"]},
     }
+MAZE_REACH_RADIUS = 0.25
+MAZE_HALF_WIDTH = 1.5  # the arena's inner walls are at x, y = +-1.5 (three 1x1 cells)
+MAZE_START_HALF_RANGE = 0.25  # start xy uniform in the centre cell's middle [-0.25, 0.25]^2
+MAZE_MAX_SPEED = 5.0  # PointMaze's velocity clip
+DEFAULT_EPISODE_LENGTH = 100
+OBS_TYPES = ("state", "pixels_state")
+POINT_XML = Path(gymnasium_robotics.__file__).parent / "envs" / "assets" / "point" / "point.xml"
+
+
+class _PointMass(MujocoEnv):
+    """gymnasium-robotics' point mass in a walled arena with the four goal markers and a top-down camera."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": MAZE_FPS}
+
+    def __init__(self, image_size: int):
+        super().__init__(str(POINT_XML), MAZE_FRAME_SKIP, observation_space=None, render_mode="rgb_array",
+                         width=image_size, height=image_size, camera_name="top")
+
+    def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        spec = mujoco.MjSpec.from_file(self.fullpath)
+        spec.worldbody.first_body().first_geom().rgba = [0.1, 0.1, 0.9, 1.0]  # the (transparent) ball, made visible
+        w, t = MAZE_HALF_WIDTH, 0.25
+        add_walls(spec, [((0, w + t, 0.2), (w + 2 * t, t, 0.2)), ((0, -w - t, 0.2), (w + 2 * t, t, 0.2)),
+                         ((w + t, 0, 0.2), (t, w, 0.2)), ((-w - t, 0, 0.2), (t, w, 0.2))])
+        add_goal_markers(spec, MAZE_GOALS, MAZE_REACH_RADIUS, GOAL_COLOURS)
+        spec.worldbody.add_camera(name="top", pos=[0, 0, 4.5], quat=[1, 0, 0, 0], fovy=45)
+        model = spec.compile()
+        fast_render_settings(model)
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
+        return model, mujoco.MjData(model)
+
+    def do_simulation(self, ctrl, n_frames) -> None:
+        for _ in range(n_frames):  # PointMaze clips the speed before every physics step
+            self.data.qvel[:] = np.clip(self.data.qvel, -MAZE_MAX_SPEED, MAZE_MAX_SPEED)
+            super().do_simulation(ctrl, 1)
+
+    def reset_model(self) -> np.ndarray:
+        start = self.np_random.uniform(-MAZE_START_HALF_RANGE, MAZE_START_HALF_RANGE, size=2)
+        self.set_state(start, np.zeros(2))
+        return self.state
+
+    @property
+    def state(self) -> np.ndarray:
+        return np.concatenate([self.data.qpos, self.data.qvel]).astype(np.float64)
+
+
+class FourGoalMazeEnv(gym.Env):
+    """Visit the four corner goals in any order; +1 reward per newly reached goal, success when all four are."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": MAZE_FPS}
+
+    def __init__(self, obs_type: str = "state", episode_length: int = DEFAULT_EPISODE_LENGTH, image_size: int = 64):
+        super().__init__()
+        if obs_type not in OBS_TYPES:
+            raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
+        self.obs_type = obs_type
+        self.task_description = "reach all four corners of the maze"
+        self._max_episode_steps = episode_length
+        self._sim = _PointMass(image_size)
+        self.goals = np.array(MAZE_GOALS)
+        self.progress = GoalProgress(len(MAZE_GOALS))
+        self._steps = 0
+        spaces_dict = {
+            "agent_pos": spaces.Box(-np.inf, np.inf, (MAZE_STATE_DIM,), np.float64),
+            "environment_state": spaces.Box(0.0, 1.0, (len(MAZE_GOALS),), np.float64),
+        }
+        if obs_type == "pixels_state":
+            spaces_dict["pixels"] = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+        self.observation_space = spaces.Dict(spaces_dict)
+        self.action_space = spaces.Box(-1.0, 1.0, (MAZE_ACTION_DIM,), np.float32)
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        obs = {"agent_pos": self._sim.state, "environment_state": self.progress.reached}
+        if self.obs_type == "pixels_state":
+            obs["pixels"] = self.render()
+        return obs
+
+    def render(self) -> np.ndarray:
+        return self._sim.render()
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        super().reset(seed=seed)
+        self._sim.reset(seed=seed)
+        self.progress.reset()
+        self.progress.mark(points_within(self._sim.state, self.goals, MAZE_REACH_RADIUS))
+        self._steps = 0
+        return self._observation(), self.progress.info()
+
+    def set_position(self, xy: np.ndarray, velocity: np.ndarray | None = None) -> None:
+        """Put the ball at `xy` (goals are only counted by the next step), e.g. to test the bookkeeping."""
+        self._sim.set_state(np.asarray(xy, dtype=np.float64),
+                            np.zeros(2) if velocity is None else np.asarray(velocity, dtype=np.float64))
+
+    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict[str, Any]]:
+        action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        self._sim.do_simulation(action, MAZE_FRAME_SKIP)
+        self._steps += 1
+        reward = float(self.progress.mark(points_within(self._sim.state, self.goals, MAZE_REACH_RADIUS)))
+        terminated = self.progress.complete
+        truncated = self._steps >= self._max_episode_steps and not terminated
+        return self._observation(), reward, terminated, truncated, self.progress.info()
+
+    @property
+    def state(self) -> np.ndarray:
+        """[x, y, vx, vy], what the scripted expert reads."""
+        return self._sim.state
+
+    def close(self) -> None:
+        self._sim.close()
+
+
+@EnvConfig.register_subclass("maze")
+@dataclass
+class MazeEnvConfig(EnvConfig):
+    task: str = "four_goal_maze"
+    fps: int = MAZE_FPS
+    # Steps (0.1 s each) before an episode is cut off; the expert needs about 40.
+    episode_length: int = DEFAULT_EPISODE_LENGTH
+    # "state": agent_pos + environment_state (goals reached); "pixels_state": also a top-down camera image.
+    obs_type: str = "state"
+    # Size of the rendered frames (eval videos, and the camera with obs_type: pixels_state).
+    image_size: int = 64
+    features: dict[str, PolicyFeature] = field(default_factory=dict)
+    features_map: dict[str, str] = field(default_factory=lambda: {
+        "action": ACTION, "agent_pos": OBS_STATE, "environment_state": OBS_ENV_STATE, "pixels": OBS_IMAGE,
+    })
+
+    def __post_init__(self) -> None:
+        if self.obs_type not in OBS_TYPES:
+            raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {self.obs_type!r}")
+        self.features = {
+            "action": PolicyFeature(type=FeatureType.ACTION, shape=(MAZE_ACTION_DIM,)),
+            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(MAZE_STATE_DIM,)),
+            "environment_state": PolicyFeature(type=FeatureType.ENV, shape=(len(MAZE_GOALS),)),
+        }
+        if self.obs_type == "pixels_state":
+            self.features["pixels"] = PolicyFeature(type=FeatureType.VISUAL,
+                                                    shape=(self.image_size, self.image_size, 3))
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {"obs_type": self.obs_type, "episode_length": self.episode_length, "image_size": self.image_size}
+
+    def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
+        return {"maze": {0: make_vector_env(lambda: FourGoalMazeEnv(**self.gym_kwargs), n_envs, use_async_envs)}}

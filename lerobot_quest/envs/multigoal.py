@@ -1,0 +1,115 @@
+"""Goal bookkeeping and multimodality metrics shared by the multi-goal envs (ant_multimodal, maze, kitchen).
+
+Each episode records which goals (or tasks) were reached and in which order. `info` carries
+`goals_reached` (count), `goal_order` (indices in the env's goal list, first reached first) and `is_success`
+(all goals reached). The VQ-BeT paper (§4.3, Table 9) summarises many episodes by p_k, the fraction of
+episodes that reached at least k goals, and the pk-entropy, the entropy of the distribution of the first k goals'
+order over those episodes.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable, Hashable, Iterable, Sequence
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+# Marker colours of goals 0..3 in rendered frames (red, green, blue, yellow).
+GOAL_COLOURS = ((1.0, 0.2, 0.2, 0.6), (0.2, 0.8, 0.2, 0.6), (0.2, 0.4, 1.0, 0.6), (0.9, 0.8, 0.1, 0.6))
+
+
+class GoalProgress:
+    """Which of `n_goals` goals an episode has reached, and in which order."""
+
+    def __init__(self, n_goals: int):
+        if n_goals < 1:
+            raise ValueError(f"n_goals must be >= 1, got {n_goals}")
+        self.n_goals = n_goals
+        self.reset()
+
+    def reset(self) -> None:
+        self.order: list[int] = []
+
+    def mark(self, goals: Iterable[int]) -> int:
+        """Record `goals` as reached (already-reached ones are ignored); returns how many are new."""
+        new = [int(g) for g in goals if int(g) not in self.order]
+        for goal in new:
+            if not 0 <= goal < self.n_goals:
+                raise IndexError(f"goal index {goal} out of range for {self.n_goals} goals")
+        self.order.extend(new)
+        return len(new)
+
+    @property
+    def reached(self) -> np.ndarray:
+        """0/1 flags per goal: the `observation.environment_state` of the multi-goal envs."""
+        flags = np.zeros(self.n_goals, dtype=np.float64)
+        flags[self.order] = 1.0
+        return flags
+
+    @property
+    def complete(self) -> bool:
+        return len(self.order) == self.n_goals
+
+    def info(self) -> dict:
+        return {"goals_reached": len(self.order), "goal_order": list(self.order), "is_success": self.complete}
+
+
+def points_within(position: np.ndarray, goals: np.ndarray, radius: float) -> list[int]:
+    """Indices of the goal points (rows of `goals`) within `radius` of `position` (Euclidean, xy)."""
+    distances = np.linalg.norm(np.asarray(goals, dtype=np.float64) - np.asarray(position, dtype=np.float64)[:2], axis=1)
+    return [int(i) for i in np.flatnonzero(distances <= radius)]
+
+
+def reach_fractions(orders: Sequence[Sequence[Hashable]], n_goals: int) -> list[float]:
+    """VQ-BeT's p1..p_n: the fraction of episodes that reached at least k goals, for k = 1..n_goals."""
+    if not orders:
+        raise ValueError("reach_fractions needs at least one episode")
+    return [sum(len(order) >= k for order in orders) / len(orders) for k in range(1, n_goals + 1)]
+
+
+def goal_order_entropy(orders: Sequence[Sequence[Hashable]], length: int | None = None) -> float:
+    """Shannon entropy, in bits (log base 2), of the empirical distribution of goal orders over episodes.
+
+    With `length=k` this is VQ-BeT's pk-entropy: only episodes that reached at least k goals count, each by the
+    order of its first k goals (4 goals in all 24 orders, equally often: log2(24) = 4.585 bits). Without it, each
+    episode counts by its whole order. 0.0 when no episode counts (nothing to be diverse about).
+    """
+    if length is not None and length < 1:
+        raise ValueError(f"length must be >= 1, got {length}")
+    keys = [tuple(order) if length is None else tuple(order[:length]) for order in orders
+            if length is None or len(order) >= length]
+    if not keys:
+        return 0.0
+    counts = np.array(list(Counter(keys).values()), dtype=np.float64)
+    p = counts / counts.sum()
+    return float(max(0.0, -(p * np.log2(p)).sum()))
+
+
+def add_goal_markers(spec: mujoco.MjSpec, goals: Sequence[Sequence[float]], radius: float,
+                     rgba: Sequence[Sequence[float]]) -> None:
+    """Flat, non-colliding discs of the reach radius at the goal points, so rendered videos show the goals."""
+    for i, (goal, colour) in enumerate(zip(goals, rgba, strict=True)):
+        spec.worldbody.add_site(name=f"goal_{i}", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                                pos=[goal[0], goal[1], 0.0], size=[radius, 0.005, 0.0], rgba=list(colour))
+
+
+def add_walls(spec: mujoco.MjSpec, boxes: Sequence[tuple[Sequence[float], Sequence[float]]],
+              rgba: Sequence[float] = (0.4, 0.4, 0.4, 1.0)) -> None:
+    """Colliding box walls, each given as (centre xyz, half-sizes xyz)."""
+    for i, (pos, size) in enumerate(boxes):
+        spec.worldbody.add_geom(name=f"wall_{i}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=list(pos), size=list(size),
+                                rgba=list(rgba), contype=1, conaffinity=1)
+
+
+def fast_render_settings(model: mujoco.MjModel) -> None:
+    """No shadows or reflections: software-GL frames get 4-13x cheaper (research/envs.md §2)."""
+    model.vis.quality.shadowsize = 0
+    model.mat_reflectance[:] = 0.0
+
+
+def make_vector_env(factory: Callable[[], gym.Env], n_envs: int, use_async_envs: bool) -> gym.vector.VectorEnv:
+    """`n_envs` copies of an env, as LeRobot's own EnvConfig.create_envs builds them (same-step autoreset)."""
+    vector_cls = gym.vector.AsyncVectorEnv if use_async_envs and n_envs > 1 else gym.vector.SyncVectorEnv
+    return vector_cls([factory for _ in range(n_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
