@@ -2,6 +2,7 @@
 
     lerobot-quest-generate --env=metaworld --tasks='[button-press-v3]' --episodes_per_task=50 \
         --root=data/metaworld_button --repo_id=local/metaworld_button
+    lerobot-quest-generate --env=maze --episodes_per_task=200 --root=data/maze --repo_id=local/maze
 """
 
 from __future__ import annotations
@@ -13,19 +14,21 @@ from pathlib import Path
 import draccus
 from lerobot.utils.utils import init_logging
 
+from lerobot_quest.data.maze import maze_episodes
 from lerobot_quest.data.metaworld import metaworld_episodes, metaworld_features
 from lerobot_quest.data.writer import write_dataset
+from lerobot_quest.envs.maze import MAZE_FPS, maze_features
 
-ENVS = ("metaworld",)
+ENVS = ("metaworld", "maze")
 
 
 @dataclass
 class GenerateConfig:
-    # Which simulator's expert to record.
+    # Which simulator's expert to record: "metaworld" or "maze" (the four-goal point mass, a random order each).
     env: str = "metaworld"
-    # Tasks to record (MetaWorld v3 names, e.g. button-press-v3).
+    # Tasks to record (MetaWorld v3 names, e.g. button-press-v3); the maze has one task and ignores this.
     tasks: list[str] = field(default_factory=lambda: ["button-press-v3"])
-    # Successful episodes to keep per task.
+    # Successful episodes to keep per task (for the maze: in all).
     episodes_per_task: int = 50
     # Output folder (must not exist unless overwrite) and the repo id written into the dataset.
     root: Path = Path("data/metaworld")
@@ -35,7 +38,7 @@ class GenerateConfig:
     noise: float = 0.1
     # Steps before an attempt is abandoned.
     episode_length: int = 200
-    # "state" or "pixels_state" (adds a 128x128 corner2 camera).
+    # "state" or "pixels_state" (adds an image_size^2 camera: MetaWorld's corner2, the maze's top-down view).
     obs_type: str = "state"
     image_size: int = 128
     overwrite: bool = False
@@ -46,10 +49,16 @@ def generate(cfg: GenerateConfig):
         raise ValueError(f"--env must be one of {ENVS}, got {cfg.env!r}")
     if cfg.episodes_per_task < 1:
         raise ValueError(f"--episodes_per_task must be >= 1, got {cfg.episodes_per_task}")
-    episodes = metaworld_episodes(cfg.tasks, cfg.episodes_per_task, cfg.seed, cfg.noise, cfg.episode_length,
-                                  cfg.obs_type, cfg.image_size)
-    dataset = write_dataset(cfg.root, cfg.repo_id, fps=80, features=metaworld_features(cfg.obs_type, cfg.image_size),
-                            episodes=episodes, overwrite=cfg.overwrite, robot_type="sawyer")
+    if cfg.env == "maze":
+        episodes = maze_episodes(cfg.episodes_per_task, cfg.seed, cfg.noise, cfg.episode_length, cfg.obs_type,
+                                 cfg.image_size)
+        fps, features, robot_type = MAZE_FPS, maze_features(cfg.obs_type, cfg.image_size), "point_mass"
+    else:
+        episodes = metaworld_episodes(cfg.tasks, cfg.episodes_per_task, cfg.seed, cfg.noise, cfg.episode_length,
+                                      cfg.obs_type, cfg.image_size)
+        fps, features, robot_type = 80, metaworld_features(cfg.obs_type, cfg.image_size), "sawyer"
+    dataset = write_dataset(cfg.root, cfg.repo_id, fps=fps, features=features, episodes=episodes,
+                            overwrite=cfg.overwrite, robot_type=robot_type)
     logging.info("wrote %d episodes (%d frames) to %s", dataset.num_episodes, dataset.num_frames, cfg.root)
     return dataset
 

@@ -8,6 +8,7 @@ multimodal Ant. Layout:
 - `observation.environment_state` float32 (4,) = which corner goals were already reached (0/1, `MAZE_GOALS`
   order), as for `ant_multimodal`: a memoryless policy cannot otherwise know which corners remain.
 - `action` float32 (2,): force along x and y, in [-1, 1].
+- `observation.image` uint8 (H, W, 3), a top-down view, only with `obs_type=pixels_state`.
 
 One control step holds the action for `MAZE_FRAME_SKIP` physics steps: 0.1 s, `MAZE_FPS` = 10.
 """
@@ -36,21 +37,27 @@ MAZE_FPS = 10
 MAZE_GOALS = ((-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0))
 MAZE_GOAL_NAMES = [f"goal_{i}_reached" for i in range(len(MAZE_GOALS))]
 MAZE_STATE_DIM, MAZE_ACTION_DIM = 4, 2
+OBS_TYPES = ("state", "pixels_state")
 
 
-def maze_features() -> dict:
-    """LeRobotDataset features of a maze dataset."""
-    return {
+def maze_features(obs_type: str = "state", image_size: int = 64) -> dict:
+    """LeRobotDataset features of a maze dataset (`obs_type` "state" or "pixels_state")."""
+    if obs_type not in OBS_TYPES:
+        raise ValueError(f"obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
+    features = {
         "observation.state": {"dtype": "float32", "shape": (MAZE_STATE_DIM,), "names": ["x", "y", "vx", "vy"]},
         "observation.environment_state": {"dtype": "float32", "shape": (len(MAZE_GOALS),), "names": MAZE_GOAL_NAMES},
         "action": {"dtype": "float32", "shape": (MAZE_ACTION_DIM,), "names": ["fx", "fy"]},
     }
+    if obs_type == "pixels_state":
+        features["observation.image"] = {"dtype": "image", "shape": (image_size, image_size, 3),
+                                         "names": ["height", "width", "channel"]}
+    return features
 MAZE_REACH_RADIUS = 0.25
 MAZE_HALF_WIDTH = 1.5  # the arena's inner walls are at x, y = +-1.5 (three 1x1 cells)
 MAZE_START_HALF_RANGE = 0.25  # start xy uniform in the centre cell's middle [-0.25, 0.25]^2
 MAZE_MAX_SPEED = 5.0  # PointMaze's velocity clip
 DEFAULT_EPISODE_LENGTH = 100
-OBS_TYPES = ("state", "pixels_state")
 POINT_XML = Path(gymnasium_robotics.__file__).parent / "envs" / "assets" / "point" / "point.xml"
 
 
@@ -162,7 +169,7 @@ class FourGoalMazeEnv(gym.Env):
 class MazeEnvConfig(EnvConfig):
     task: str = "four_goal_maze"
     fps: int = MAZE_FPS
-    # Steps (0.1 s each) before an episode is cut off; the expert needs about 40.
+    # Steps (0.1 s each) before an episode is cut off; the expert needs about 30.
     episode_length: int = DEFAULT_EPISODE_LENGTH
     # "state": agent_pos + environment_state (goals reached); "pixels_state": also a top-down camera image.
     obs_type: str = "state"
