@@ -1,0 +1,217 @@
+"""The kitchen, ant_multimodal and maze envs through LeRobot's make_env, their goal bookkeeping and metrics, the
+maze expert through lerobot-quest-generate, and a tiny QueST trained and evaluated by lerobot-eval on each env."""
+
+from __future__ import annotations
+
+import math
+from itertools import permutations
+from pathlib import Path
+
+import numpy as np
+import pytest
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.envs.factory import make_env
+
+from lerobot_quest.data.generate import GenerateConfig, generate
+from lerobot_quest.envs.ant import ANT_GOALS, AntMultimodalEnvConfig, ant_features
+from lerobot_quest.envs.kitchen import KITCHEN_TASK_INDICES, KitchenEnvConfig, kitchen_features
+from lerobot_quest.envs.maze import MAZE_FPS, MAZE_GOALS, MazeEnvConfig, maze_features
+from lerobot_quest.envs.multigoal import GoalProgress, goal_order_entropy, points_within, reach_fractions
+from tests.conftest import TINY_QUEST, load_json, run_cli, train
+
+
+def single_env(cfg):
+    """The one env inside the vector env LeRobot's make_env builds from `cfg`."""
+    (suite,) = make_env(cfg, n_envs=1).values()
+    return suite[0], suite[0].envs[0]
+
+
+def random_episodes(cfg, n_episodes: int, steps: int, scale: float, seed: int = 0):
+    """Short episodes of uniform random actions in [-scale, scale], recorded in the env's dataset layout."""
+    _, env = single_env(cfg)
+    rng = np.random.default_rng(seed)
+    for episode in range(n_episodes):
+        obs, _ = env.reset(seed=seed + episode)
+        frames = []
+        for _ in range(steps):
+            action = rng.uniform(-scale, scale, env.action_space.shape).astype(np.float32)
+            frame = {"observation.state": obs["agent_pos"].astype(np.float32), "action": action,
+                     "task": env.task_description}
+            if "environment_state" in obs:
+                frame["observation.environment_state"] = obs["environment_state"].astype(np.float32)
+            frames.append(frame)
+            obs, *_ = env.step(action)
+        yield frames
+    env.close()
+
+
+# --- goal bookkeeping and metrics ------------------------------------------------------------------------------
+
+def test_goal_progress_records_each_goal_once_in_order():
+    progress = GoalProgress(4)
+    assert progress.mark([2]) == 1 and progress.mark([2, 0]) == 1 and progress.mark([]) == 0
+    assert progress.order == [2, 0] and progress.reached.tolist() == [1, 0, 1, 0] and not progress.complete
+    assert progress.mark([3, 1]) == 2
+    assert progress.info() == {"goals_reached": 4, "goal_order": [2, 0, 3, 1], "is_success": True}
+    with pytest.raises(IndexError, match="goal index 4"):
+        progress.mark([4])
+    progress.reset()
+    assert progress.info() == {"goals_reached": 0, "goal_order": [], "is_success": False}
+
+
+def test_points_within_radius():
+    goals = np.array(MAZE_GOALS)
+    assert points_within(np.array([1.1, 1.1, 5.0, 5.0]), goals, 0.25) == [3]
+    assert points_within(np.array([0.0, 0.0]), goals, 0.25) == []
+    assert points_within(np.array([0.0, 0.0]), goals, 1.5) == [0, 1, 2, 3]
+
+
+def test_goal_order_entropy_and_reach_fractions():
+    all_orders = [list(p) for p in permutations(range(4))]
+    assert goal_order_entropy(all_orders) == pytest.approx(math.log2(24))
+    assert goal_order_entropy(all_orders, length=1) == pytest.approx(2.0)  # 4 first goals, equally often
+    assert goal_order_entropy([[0, 1, 2, 3]] * 5) == 0.0
+    assert goal_order_entropy([[0, 1], [1, 0], [0, 1], [1, 0]]) == pytest.approx(1.0)
+    # pk-entropy: episodes with fewer than k goals do not count; the rest count by their first k goals.
+    orders = [[0, 1, 2, 3], [0, 1, 3, 2], [1, 0], [2]]
+    assert goal_order_entropy(orders, length=2) == pytest.approx(-(2 / 3) * math.log2(2 / 3) - (1 / 3) * math.log2(1 / 3))
+    assert goal_order_entropy(orders, length=4) == pytest.approx(1.0)
+    assert goal_order_entropy([[0]], length=2) == 0.0
+    assert reach_fractions(orders, 4) == [1.0, 0.75, 0.5, 0.5]
+    assert reach_fractions([["microwave", "kettle"], []], 2) == [0.5, 0.5]
+    with pytest.raises(ValueError, match="length"):
+        goal_order_entropy(orders, length=0)
+
+
+# --- the envs through make_env ---------------------------------------------------------------------------------
+
+def test_maze_goals_reached_by_placing_the_ball():
+    vec, env = single_env(MazeEnvConfig(episode_length=50, obs_type="pixels_state", image_size=32))
+    obs, _ = vec.reset(seed=0)
+    assert obs["agent_pos"].shape == (1, 4) and obs["environment_state"].tolist() == [[0, 0, 0, 0]]
+    assert obs["pixels"].shape == (1, 32, 32, 3) and obs["pixels"].std() > 0
+    rewards = []
+    for goal in (2, 0, 3, 1):
+        env.set_position(MAZE_GOALS[goal])
+        obs, reward, terminated, truncated, info = env.step(np.zeros(2))
+        rewards.append(reward)
+    assert rewards == [1.0, 1.0, 1.0, 1.0] and terminated and not truncated
+    assert info == {"goals_reached": 4, "goal_order": [2, 0, 3, 1], "is_success": True}
+    assert obs["environment_state"].tolist() == [1, 1, 1, 1]
+    obs, _ = env.reset(seed=1)
+    assert obs["environment_state"].tolist() == [0, 0, 0, 0] and np.abs(obs["agent_pos"][:2]).max() <= 0.25
+    env.set_position([0.0, 1.45])  # beyond the top wall's inner face: the wall pushes the ball back
+    for _ in range(3):
+        env.step(np.array([0.0, 1.0]))
+    assert env.state[1] < 1.45
+    vec.close()
+
+
+def test_ant_arena_physics_and_goals():
+    vec, env = single_env(AntMultimodalEnvConfig(episode_length=3))
+    obs, _ = vec.reset(seed=0)
+    assert obs["agent_pos"].shape == (1, 29) and obs["environment_state"].shape == (1, 4)
+    assert 7.0 <= obs["agent_pos"][0, 0] <= 9.0 and 7.0 <= obs["agent_pos"][0, 1] <= 9.0
+    assert env.model.opt.timestep == 0.02 and env.dt == pytest.approx(0.1)
+    assert env.model.actuator_gear[:, 0].tolist() == [1.0] * 8 and env.action_space.high.tolist() == [30.0] * 8
+    for step in range(3):
+        obs, reward, terminated, truncated, info = vec.step(vec.action_space.sample())
+    assert truncated[0] and not terminated[0] and info["final_info"]["goals_reached"][0] == 0
+    env.reset(seed=0)
+    for goal in (3, 1):
+        qpos = env.data.qpos.copy()
+        qpos[:2] = ANT_GOALS[goal]
+        env.set_state(qpos, np.zeros(env.model.nv))
+        obs, reward, *_, info = env.step(np.zeros(8))
+        assert reward == 1.0
+    assert info["goal_order"] == [3, 1] and obs["environment_state"].tolist() == [0, 1, 0, 1]
+    vec.close()
+
+
+def test_kitchen_tasks_completed_by_setting_joints():
+    from gymnasium_robotics.envs.franka_kitchen.kitchen_env import OBS_ELEMENT_GOALS
+
+    vec, env = single_env(KitchenEnvConfig(tasks=["microwave", "kettle"], episode_length=2,
+                                           obs_type="pixels_state", image_size=32))
+    obs, _ = vec.reset(seed=0)
+    assert obs["agent_pos"].shape == (1, 30) and obs["pixels"].shape == (1, 32, 32, 3)
+    # observation.state is the 30 joint positions (robot, then objects), up to FrankaKitchen's observation noise
+    np.testing.assert_allclose(obs["agent_pos"][0], env._env.data.qpos, atol=1e-2)
+    obs, reward, terminated, truncated, info = vec.step(np.zeros((1, 9)))
+    assert reward[0] == 0.0
+    for task in ("kettle", "microwave"):
+        qpos = env._env.data.qpos.copy()
+        qpos[KITCHEN_TASK_INDICES[task]] = OBS_ELEMENT_GOALS[task]
+        env.set_joint_positions(qpos)
+        obs, reward, terminated, truncated, info = env.step(np.zeros(9))
+        assert reward == 1.0
+    assert terminated and info["is_success"] and info["goal_order"] == [1, 0]
+    assert info["tasks_completed"] == ["kettle", "microwave"]
+    vec.close()
+
+
+@pytest.mark.parametrize("cfg_cls, kwargs, message", [
+    (KitchenEnvConfig, {"tasks": ["microwave", "fridge"]}, "env.tasks"),
+    (KitchenEnvConfig, {"tasks": []}, "env.tasks"),
+    (MazeEnvConfig, {"obs_type": "rgb"}, "env.obs_type"),
+    (AntMultimodalEnvConfig, {"obs_type": "pixels"}, "env.obs_type"),
+])
+def test_bad_env_config_names_the_field(cfg_cls, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        cfg_cls(**kwargs)
+
+
+# --- demonstrations, training and lerobot-eval -----------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def maze_dataset(tmp_path_factory) -> Path:
+    """Four maze expert episodes written by lerobot-quest-generate's `generate` (in-process: saves a start-up)."""
+    root = tmp_path_factory.mktemp("data") / "maze_expert"
+    generate(GenerateConfig(env="maze", episodes_per_task=4, root=root, repo_id="local/maze_expert",
+                            episode_length=60))
+    return root
+
+
+def test_maze_expert_dataset_visits_all_corners(maze_dataset):
+    dataset = LeRobotDataset("local/maze_expert", root=maze_dataset)
+    assert dataset.num_episodes == 4 and dataset.fps == MAZE_FPS
+    for key, spec in maze_features().items():
+        assert tuple(dataset.features[key]["shape"]) == spec["shape"]
+    columns = dataset.hf_dataset.with_format("numpy")[:]
+    orders = []
+    for episode in range(4):
+        flags = np.stack(columns["observation.environment_state"][columns["episode_index"] == episode])
+        assert np.all(np.diff(flags, axis=0) >= 0)  # goals stay reached
+        assert flags[-1].sum() == 3  # the last frame is the step before the fourth corner
+        first_step = [int(np.argmax(flags[:, g] > 0)) if flags[:, g].any() else len(flags) for g in range(4)]
+        orders.append(tuple(np.argsort(first_step, kind="stable")))
+    assert len(set(orders)) > 1  # the expert picks a random order per episode
+    with pytest.raises(FileExistsError, match="already exists"):
+        generate(GenerateConfig(env="maze", episodes_per_task=1, root=maze_dataset, repo_id="local/maze_expert"))
+    assert LeRobotDataset("local/maze_expert", root=maze_dataset).num_episodes == 4
+
+
+def _write(root: Path, cfg, features: dict, scale: float) -> Path:
+    from lerobot_quest.data.writer import write_dataset
+
+    write_dataset(root, f"local/{root.name}", cfg.fps, features, random_episodes(cfg, 2, 16, scale))
+    return root
+
+
+@pytest.mark.parametrize("env_type", ["maze", "kitchen", "ant_multimodal"])
+def test_tiny_quest_trains_and_lerobot_eval_runs(env_type, maze_dataset, tmp_path):
+    if env_type == "maze":
+        dataset = maze_dataset
+    elif env_type == "kitchen":
+        dataset = _write(tmp_path / "kitchen_random", KitchenEnvConfig(), kitchen_features(), 0.5)
+    else:
+        dataset = _write(tmp_path / "ant_random", AntMultimodalEnvConfig(), ant_features(), 30.0)
+    run = tmp_path / "run"
+    train(dataset, run, *TINY_QUEST, "--steps=2", "--save_freq=2", "--policy.tokenizer_steps=1")
+    run_cli("lerobot-eval", f"--policy.path={run / 'checkpoints' / 'last' / 'pretrained_model'}",
+            f"--env.type={env_type}", "--env.episode_length=8", "--env.image_size=32", "--eval.n_episodes=1",
+            "--eval.batch_size=1", "--eval.use_async_envs=false", f"--output_dir={tmp_path / 'eval'}",
+            "--policy.device=cpu")
+    overall = load_json(tmp_path / "eval" / "eval_info.json")["overall"]
+    assert overall["n_episodes"] == 1 and 0.0 <= overall["avg_sum_reward"] <= 4.0
+    assert list((tmp_path / "eval" / "videos").rglob("*.mp4"))
