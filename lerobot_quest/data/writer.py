@@ -14,6 +14,15 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 Frame = dict[str, np.ndarray | str]
 
 
+def episode_frames(columns: dict[str, np.ndarray], task: str) -> list[Frame]:
+    """Split per-episode arrays of equal length (feature name -> (T, ...)) into frames for `add_frame`."""
+    lengths = {key: len(value) for key, value in columns.items()}
+    if len(set(lengths.values())) != 1:
+        raise ValueError(f"episode columns differ in length: {lengths}")
+    length = next(iter(lengths.values()))
+    return [{**{key: value[t] for key, value in columns.items()}, "task": task} for t in range(length)]
+
+
 @contextmanager
 def atomic_dataset_dir(root: Path, overwrite: bool = False) -> Iterator[Path]:
     """Yield a fresh temporary path; on success it replaces `root`, on any error nothing is left behind."""
@@ -39,12 +48,16 @@ def write_dataset(root: Path, repo_id: str, fps: int, features: dict, episodes: 
         dataset = LeRobotDataset.create(repo_id=repo_id, fps=fps, features=features, root=staging,
                                         robot_type=robot_type, use_videos=False, image_writer_threads=0)
         n_episodes = 0
-        for episode in episodes:
-            for frame in episode:
-                dataset.add_frame(frame)
-            dataset.save_episode()
-            n_episodes += 1
-        dataset.finalize()
+        try:
+            for episode in episodes:
+                for frame in episode:
+                    dataset.add_frame(frame)
+                dataset.save_episode()
+                n_episodes += 1
+        finally:
+            # Also on error: LeRobot's writers flush buffered metadata when closed (or garbage-collected), which
+            # must happen before the staging folder is removed, not into a re-created one after it.
+            dataset.finalize()
         if n_episodes == 0:
             raise RuntimeError(f"no episodes were recorded for {repo_id}; nothing written to {root}")
     return LeRobotDataset(repo_id, root=root)

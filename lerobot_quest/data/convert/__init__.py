@@ -1,0 +1,56 @@
+"""`lerobot-quest-convert <format> --input=... --root=... --repo_id=... [--overwrite=true]`.
+
+Converts a benchmark's released demonstrations into a LeRobotDataset v3.0 whose features line up with the
+matching env's observations (formats and layouts: each module's docstring):
+
+    libero          LIBERO task HDF5 file(s)                        -> --env.type=libero
+    vqbet-kitchen   VQ-BeT bundle relay_kitchen/*.npy               -> --env.type=kitchen
+    vqbet-ant       VQ-BeT bundle multimodal-Ant *.npy              -> --env.type=ant_multimodal
+    pusht-zarr      Diffusion Policy pusht_cchi_v7_replay.zarr      -> --env.type=pusht
+    minari-kitchen  Minari/D4RL Franka Kitchen main_data.hdf5       -> --env.type=kitchen
+
+Every input is checked (keys, shapes, lengths) before writing; the dataset is built beside `--root` and moved
+there only when complete; an existing `--root` is kept unless `--overwrite=true`.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+
+import draccus
+from lerobot.utils.utils import init_logging
+
+from lerobot_quest.data.convert.inputs import ConvertInputError
+from lerobot_quest.data.convert.libero import LiberoConvertConfig, convert_libero
+from lerobot_quest.data.convert.minari_kitchen import MinariKitchenConvertConfig, convert_minari_kitchen
+from lerobot_quest.data.convert.pusht import PushTConvertConfig, convert_pusht
+from lerobot_quest.data.convert.vqbet_ant import AntConvertConfig, convert_ant
+from lerobot_quest.data.convert.vqbet_kitchen import RelayKitchenConvertConfig, convert_relay_kitchen
+
+FORMATS = {
+    "libero": (LiberoConvertConfig, convert_libero),
+    "vqbet-kitchen": (RelayKitchenConvertConfig, convert_relay_kitchen),
+    "vqbet-ant": (AntConvertConfig, convert_ant),
+    "pusht-zarr": (PushTConvertConfig, convert_pusht),
+    "minari-kitchen": (MinariKitchenConvertConfig, convert_minari_kitchen),
+}
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] not in FORMATS:
+        print(__doc__, file=sys.stderr)
+        raise SystemExit(f"usage: lerobot-quest-convert {{{','.join(FORMATS)}}} --input=... --root=... --repo_id=...")
+    init_logging()
+    config_cls, convert = FORMATS[argv[0]]
+    cfg = draccus.parse(config_cls, args=argv[1:])
+    try:
+        dataset = convert(cfg)
+    except (ConvertInputError, FileExistsError) as error:
+        raise SystemExit(f"lerobot-quest-convert {argv[0]}: {error}") from error
+    logging.info("wrote %d episodes (%d frames) to %s", dataset.num_episodes, dataset.num_frames, cfg.root)
+
+
+if __name__ == "__main__":
+    main()

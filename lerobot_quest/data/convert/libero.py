@@ -1,0 +1,153 @@
+"""LIBERO benchmark HDF5 (one file per task, `data/demo_<i>/...`) -> the features LeRobot's `libero` env produces.
+
+The files are what LIBERO's `scripts/create_dataset.py` writes: per demo `actions` (T, 7) and `obs/` with
+`agentview_rgb`, `eye_in_hand_rgb` (T, H, W, 3) uint8 in robosuite's image convention (OpenGL: upside down),
+`ee_pos` (T, 3), `ee_ori` (T, 3, axis-angle), `gripper_states` (T, 2), ...; the `data` group's `problem_info`
+attribute is JSON with the `language_instruction`. After LeRobot's `LiberoProcessorStep` the env gives
+`observation.images.image` / `image2` rotated by 180 degrees and `observation.state` = [eef pos (3),
+eef axis-angle (3), gripper qpos (2)] (8); this converter writes exactly that, at the 20 Hz control rate.
+Images keep the files' resolution (128x128 in the released data): evaluate with
+`--env.observation_height=128 --env.observation_width=128`.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from lerobot_quest.data.convert.inputs import (ConvertConfig, ConvertInputError, check_finite, check_length,
+                                               check_shape, hdf5_item, open_hdf5)
+from lerobot_quest.data.writer import Frame, episode_frames, write_dataset
+
+LIBERO_FPS = 20
+ACTION_DIM = 7
+STATE_NAMES = ["eef_x", "eef_y", "eef_z", "eef_axis_angle_x", "eef_axis_angle_y", "eef_axis_angle_z",
+               "gripper_qpos_left", "gripper_qpos_right"]
+# HDF5 obs key -> dataset feature, and the parts of observation.state in order with their widths.
+CAMERAS = {"agentview_rgb": "observation.images.image", "eye_in_hand_rgb": "observation.images.image2"}
+STATE_PARTS = {"ee_pos": 3, "ee_ori": 3, "gripper_states": 2}
+
+
+@dataclass
+class LiberoConvertConfig(ConvertConfig):
+    # A LIBERO task file (`<task>_demo.hdf5`) or a folder: every `*.hdf5` in it becomes part of one dataset.
+    input: Path = Path("data/libero_90")
+
+
+@dataclass
+class _Demo:
+    source: Path
+    key: str
+    length: int
+    task: str
+
+
+def libero_features(image_shape: tuple[int, int, int]) -> dict:
+    features = {feature: {"dtype": "image", "shape": image_shape, "names": ["height", "width", "channel"]}
+                for feature in CAMERAS.values()}
+    features["observation.state"] = {"dtype": "float32", "shape": (len(STATE_NAMES),), "names": STATE_NAMES}
+    features["action"] = {"dtype": "float32", "shape": (ACTION_DIM,),
+                          "names": ["dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"]}
+    return features
+
+
+def _input_files(path: Path) -> list[Path]:
+    if path.is_dir():
+        files = sorted(path.glob("*.hdf5"))
+        if not files:
+            raise ConvertInputError(f"no *.hdf5 files in {path}")
+        return files
+    return [path]
+
+
+def _language_instruction(data, source: Path) -> str:
+    if "problem_info" not in data.attrs:
+        raise ConvertInputError(f"{source}: missing attribute 'data.attrs[problem_info]'")
+    try:
+        instruction = json.loads(data.attrs["problem_info"])["language_instruction"]
+    except (json.JSONDecodeError, TypeError, KeyError) as error:
+        raise ConvertInputError(f"{source}: 'data.attrs[problem_info]' is not JSON with a 'language_instruction' "
+                                f"({error!r})") from error
+    if isinstance(instruction, list):  # some LIBERO files store it as a list of words
+        instruction = " ".join(instruction)
+    return str(instruction).strip()
+
+
+def _image_flip(data) -> tuple[slice, ...]:
+    """Index that turns the stored frames into the env's processed orientation (a 180-degree rotation of OpenGL)."""
+    convention = data.attrs.get("macros_image_convention", "opengl")
+    convention = convention.decode() if isinstance(convention, bytes) else str(convention)
+    # opencv frames are already flipped vertically, so only the horizontal flip remains.
+    return (slice(None), slice(None), slice(None, None, -1)) if convention == "opencv" else \
+        (slice(None), slice(None, None, -1), slice(None, None, -1))
+
+
+def _demo_keys(data, source: Path) -> list[str]:
+    keys = [key for key in data.keys() if re.fullmatch(r"demo_\d+", key)]
+    if not keys:
+        raise ConvertInputError(f"{source}: no 'data/demo_<i>' groups")
+    return sorted(keys, key=lambda key: int(key.split("_")[1]))
+
+
+def scan_libero(files: list[Path]) -> tuple[list[_Demo], tuple[int, int, int]]:
+    """Check every demo's keys, shapes and lengths before anything is written."""
+    demos, image_shape = [], None
+    for source in files:
+        with open_hdf5(source, "LIBERO demonstration file") as handle:
+            data = hdf5_item(handle, "data", source, kind="group")
+            task = _language_instruction(data, source)
+            for key in _demo_keys(data, source):
+                demo = data[key]
+                actions = hdf5_item(demo, "actions", source)
+                check_shape(actions, (None, ACTION_DIM), f"data/{key}/actions", source)
+                obs = hdf5_item(demo, "obs", source, kind="group")
+                for camera in CAMERAS:
+                    frames = hdf5_item(obs, camera, source)
+                    name = f"data/{key}/obs/{camera}"
+                    check_shape(frames, (None, None, None, 3), name, source)
+                    check_length(frames, actions.shape[0], name, source, f"data/{key}/actions")
+                    if frames.dtype != np.uint8:
+                        raise ConvertInputError(f"{source}: {name!r} has dtype {frames.dtype}, expected uint8")
+                    image_shape = image_shape or tuple(frames.shape[1:])
+                    if tuple(frames.shape[1:]) != image_shape:
+                        raise ConvertInputError(f"{source}: {name!r} frames are {tuple(frames.shape[1:])}, but "
+                                                f"earlier demos have {image_shape}; one dataset has one image size")
+                for part, width in STATE_PARTS.items():
+                    name = f"data/{key}/obs/{part}"
+                    values = hdf5_item(obs, part, source)
+                    check_shape(values, (None, width), name, source)
+                    check_length(values, actions.shape[0], name, source, f"data/{key}/actions")
+                if actions.shape[0] == 0:
+                    raise ConvertInputError(f"{source}: 'data/{key}/actions' is empty")
+                demos.append(_Demo(source, key, actions.shape[0], task))
+    return demos, image_shape
+
+
+def libero_episodes(demos: list[_Demo]) -> Iterator[list[Frame]]:
+    progress = tqdm(total=len(demos), desc="libero demos", unit="demo")
+    for source in dict.fromkeys(demo.source for demo in demos):
+        with open_hdf5(source, "LIBERO demonstration file") as handle:
+            flip = _image_flip(handle["data"])
+            for demo in (demo for demo in demos if demo.source == source):
+                group = handle["data"][demo.key]
+                actions = group["actions"][()].astype(np.float32)
+                state = np.concatenate([group["obs"][part][()] for part in STATE_PARTS], axis=1).astype(np.float32)
+                check_finite(actions, f"data/{demo.key}/actions", source)
+                check_finite(state, f"data/{demo.key}/obs/{{{','.join(STATE_PARTS)}}}", source)
+                images = {feature: np.ascontiguousarray(group["obs"][camera][()][flip])
+                          for camera, feature in CAMERAS.items()}
+                yield episode_frames({**images, "observation.state": state, "action": actions}, demo.task)
+                progress.update(1)
+    progress.close()
+
+
+def convert_libero(cfg: LiberoConvertConfig):
+    demos, image_shape = scan_libero(_input_files(Path(cfg.input)))
+    return write_dataset(cfg.root, cfg.repo_id, fps=LIBERO_FPS, features=libero_features(image_shape),
+                         episodes=libero_episodes(demos), overwrite=cfg.overwrite, robot_type="panda")
