@@ -9,6 +9,7 @@ import torch
 from lerobot.optim.optimizers import AdamWConfig
 from torch import Tensor
 
+from lerobot_quest.modules.distributed import check_replicas, world_size
 from lerobot_quest.modules.features import ACTION_KEY
 from lerobot_quest.modules.rng import new_seed, seeded_step
 from lerobot_quest.optim import TwoStageCosineSchedulerConfig
@@ -19,7 +20,8 @@ from lerobot_quest.tokenizers.pretrained import load_frozen_tokenizer
 
 class TwoStageConfigMixin:
     """Mix into a PreTrainedConfig (before it in the bases) with fields `tokenizer`, `tokenizer_path`,
-    `tokenizer_steps`, `n_obs_steps` and the `optimizer_*` / `scheduler_min_lr_ratio` presets."""
+    `tokenizer_steps`, `n_obs_steps`, `replica_check_freq` and the `optimizer_*` / `scheduler_min_lr_ratio`
+    presets."""
 
     @property
     def trains_tokenizer(self) -> bool:
@@ -43,9 +45,11 @@ class TwoStageConfigMixin:
                                              min_lr_ratio=self.scheduler_min_lr_ratio)
 
     def _validate_actions(self) -> None:
-        """The dataset has an action feature, and the tokenizer's action_dim is (or is set to) its size."""
-        if self.tokenizer_steps < 0:
-            raise ValueError(f"policy.tokenizer_steps must be >= 0, got {self.tokenizer_steps}")
+        """The step counts are not negative, the dataset has an action feature, and the tokenizer's action_dim
+        is (or is set to) its size."""
+        for name in ("tokenizer_steps", "replica_check_freq"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"policy.{name} must be >= 0, got {getattr(self, name)}")
         if self.output_features is None or ACTION_KEY not in self.output_features:
             raise ValueError(f"{self.type} needs an 'action' feature in the dataset (none found among its features)")
         action_dim = self.output_features[ACTION_KEY].shape[0]
@@ -86,8 +90,15 @@ class TwoStageMixin:
         return self.config.tokenizer_path is None and int(self.training_step) < self.config.tokenizer_steps
 
     def update(self) -> None:
-        """Called by lerobot-train after every optimizer step."""
+        """Called by lerobot-train after every optimizer step, on every process. With several processes, the
+        replicas are compared at the stage switch and every `replica_check_freq` steps (`check_replicas`)."""
         self.training_step += 1
+        if world_size() == 1:
+            return
+        step, freq = int(self.training_step), self.config.replica_check_freq
+        stage_switch = self.config.tokenizer_path is None and step == self.config.tokenizer_steps
+        if stage_switch or (freq > 0 and step % freq == 0):
+            check_replicas(self, f"step {step}" + (" (end of the tokenizer stage)" if stage_switch else ""))
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         if not self.training:

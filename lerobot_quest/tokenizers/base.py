@@ -55,6 +55,12 @@ class ActionTokenizerConfig(draccus.ChoiceRegistry, abc.ABC):
             raise ValueError(f"tokenizer.chunk_size must be positive, got {self.chunk_size}")
 
 
+def full_precision(tensor: Tensor) -> torch.autocast:
+    """Autocast off around a quantiser (feed it `.float()` inputs): in bf16/fp16, rounding to an FSQ level or
+    picking the nearest codebook vector would choose other codes than in fp32, and EMA sums would lose bits."""
+    return torch.autocast(device_type=tensor.device.type, enabled=False)
+
+
 class ActionTokenizer(nn.Module, abc.ABC):
     """Base class: `encode`, `decode`, `compute_loss`, sizes, and save/load/push of config + safetensors."""
 
@@ -101,7 +107,8 @@ class ActionTokenizer(nn.Module, abc.ABC):
 
     @abc.abstractmethod
     def decode(self, codes: Tensor) -> Tensor:
-        """Codes (B, tokens_per_chunk) long -> raw actions (B, chunk_size, action_dim)."""
+        """Codes (B, tokens_per_chunk) long -> raw actions (B, chunk_size, action_dim), float32 also under autocast
+        (environments and lerobot-eval take float32 actions)."""
 
     @abc.abstractmethod
     def quantized(self, actions: Tensor) -> Tensor:

@@ -9,6 +9,9 @@ actions 0..4j, so the last three actions of a chunk never reach the encoder; her
 on the left only, so token j summarises actions 0..(j+1)*downsample-1 and the whole chunk is encoded.
 (2) Their GroupNorm pools statistics over all time steps, so early codes depend on later actions; here it
 normalises each time step separately.
+
+Mixed precision: the FSQ layer (its projections, bound and rounding) runs in float32 with autocast off, so
+bf16/fp16 training and inference pick the codes float32 would; the convolutions and transformers follow autocast.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from torch import Tensor, nn
 from vector_quantize_pytorch import FSQ
 
 from lerobot_quest.modules.transformer import Transformer, sinusoidal_positions
-from lerobot_quest.tokenizers.base import (ActionTokenizer, ActionTokenizerConfig, codebook_usage,
+from lerobot_quest.tokenizers.base import (ActionTokenizer, ActionTokenizerConfig, codebook_usage, full_precision,
                                            register_tokenizer)
 
 
@@ -128,7 +131,12 @@ class FSQSkillTokenizer(ActionTokenizer):
         return self.encoder(x + self.positions[: x.shape[1]])
 
     def _quantize(self, actions: Tensor) -> tuple[Tensor, Tensor]:
-        return self.fsq(self._latents(actions))
+        return self.quantize_latents(self._latents(actions))
+
+    def quantize_latents(self, latents: Tensor) -> tuple[Tensor, Tensor]:
+        """FSQ (projections, bound, rounding) in float32, also under autocast: (code vectors, codes)."""
+        with full_precision(latents):
+            return self.fsq(latents.float())
 
     def decode_latents(self, codes: Tensor, n_steps: int | None = None) -> Tensor:
         """Normalised actions from quantised code vectors (B, n, hidden); `n_steps` < chunk_size decodes only
@@ -145,7 +153,12 @@ class FSQSkillTokenizer(ActionTokenizer):
         return self._quantize(actions)[0]
 
     def decode(self, codes: Tensor) -> Tensor:
-        return self.unnormalize(self.decode_latents(self.fsq.indices_to_codes(codes)))
+        return self.unnormalize(self.decode_latents(self.codes_to_latents(codes)).float())
+
+    def codes_to_latents(self, codes: Tensor) -> Tensor:
+        """Codes (B, n) -> their code vectors (B, n, hidden), in float32 also under autocast."""
+        with full_precision(codes):
+            return self.fsq.indices_to_codes(codes)
 
     def compute_loss(self, actions: Tensor, action_is_pad: Tensor | None = None) -> tuple[Tensor, dict[str, float]]:
         quantized, codes = self._quantize(actions)

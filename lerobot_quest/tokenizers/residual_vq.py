@@ -29,6 +29,11 @@ Departures:
   reconstructed either.
 - No `act_scale`: the tokenizer normalises raw actions itself (`tokenizer.normalization`, MIN_MAX to [-1, 1]
   from the training dataset's statistics), which is what the authors' act_scale=500 approximated for PushT.
+- Several processes (torchrun / accelerate): a tokenizer built inside a process group uses the library's
+  synchronised codebooks (`sync_codebook`): the EMA cluster sizes and sums are all-reduced, so every process
+  applies the update of the global batch; k-means initialisation and dead-code replacements sample their
+  vectors from the latents of all processes (`sample_vectors_distributed`, counts drawn on rank 0), so every
+  process gets the same codebook. Every process must then run each training forward (lerobot-train does).
 - The quantisers always run in float32, also under autocast, and `encode` / `quantized` never move a
   trained codebook (only `compute_loss` in train mode does), so a frozen tokenizer stays frozen whatever mode
   the caller left it in. (A codebook that was never initialised is k-means-initialised by the first batch
@@ -44,7 +49,8 @@ import torch
 from torch import Tensor, nn
 from vector_quantize_pytorch import ResidualVQ
 
-from lerobot_quest.tokenizers.base import (ActionTokenizer, ActionTokenizerConfig, codebook_usage,
+from lerobot_quest.modules.distributed import world_size
+from lerobot_quest.tokenizers.base import (ActionTokenizer, ActionTokenizerConfig, codebook_usage, full_precision,
                                            register_tokenizer)
 
 
@@ -150,7 +156,7 @@ class ResidualVQTokenizer(ActionTokenizer):
                               codebook_size=config.codebook_size, decay=config.ema_decay,
                               commitment_weight=config.commitment_weight, kmeans_init=config.kmeans_init,
                               kmeans_iters=config.kmeans_iters, rotation_trick=False,
-                              **_dead_code_kwargs(config.dead_code_threshold))
+                              sync_codebook=world_size() > 1, **_dead_code_kwargs(config.dead_code_threshold))
 
     @property
     def codebook_size(self) -> int:
@@ -188,7 +194,7 @@ class ResidualVQTokenizer(ActionTokenizer):
     def _quantize(self, latents: Tensor, mask: Tensor | None = None,
                   freeze: bool = False) -> tuple[Tensor, Tensor, Tensor]:
         """Residual VQ in float32: (quantised latents, indices (B, n_blocks, Q), per-layer commitment (Q,))."""
-        with torch.autocast(device_type=latents.device.type, enabled=False):
+        with full_precision(latents):
             return self.rvq(latents.float(), mask=mask, freeze_codebook=freeze)
 
     def decode_latents(self, latents: Tensor) -> Tensor:
@@ -204,7 +210,7 @@ class ResidualVQTokenizer(ActionTokenizer):
             raise ValueError(f"codes must lie in [0, {self.codebook_size}), got values in "
                              f"[{int(codes.min())}, {int(codes.max())}]")
         indices = codes.view(codes.shape[0], self.n_blocks, self.config.num_quantizers)
-        with torch.autocast(device_type=codes.device.type, enabled=False):
+        with full_precision(codes):
             return self.rvq.get_output_from_indices(indices)
 
     # ---- interface -------------------------------------------------------------------------------------
@@ -217,7 +223,7 @@ class ResidualVQTokenizer(ActionTokenizer):
         return self._quantize(self._latents(actions), freeze=True)[0]
 
     def decode(self, codes: Tensor) -> Tensor:
-        return self.unnormalize(self.decode_latents(self.codes_to_latents(codes)))
+        return self.unnormalize(self.decode_latents(self.codes_to_latents(codes)).float())
 
     def compute_loss(self, actions: Tensor, action_is_pad: Tensor | None = None) -> tuple[Tensor, dict[str, float]]:
         """L1 reconstruction (normalised units) x recon_loss_weight + commitment; the EMA codebook updates and

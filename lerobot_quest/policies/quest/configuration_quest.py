@@ -80,6 +80,12 @@ class QuestConfig(TwoStageConfigMixin, PreTrainedConfig):
     optimizer_grad_clip_norm: float = 100.0
     scheduler_min_lr_ratio: float = 0.1
 
+    # ---- multi-process training (torchrun / accelerate) ----
+    # With several processes, compare a digest of every parameter and buffer across processes every this many
+    # optimizer steps (and always at the end of the tokenizer stage); a difference stops training naming the
+    # tensor. 0: only at the stage switch. One check costs about one pass over the weights.
+    replica_check_freq: int = 1000
+
     def validate_features(self) -> None:
         """Check the config and the dataset's features; lerobot calls this when the policy is built."""
         self.tokenizer.validate()

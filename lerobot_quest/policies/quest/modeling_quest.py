@@ -56,7 +56,7 @@ class SkillPrior(nn.Module):
         for i in range(self.n_codes):
             logits = self.head(h) / temperature
             values, indices = logits.topk(min(top_k, self.codebook_size), dim=-1)
-            choice = torch.multinomial(values.softmax(dim=-1), 1)
+            choice = torch.multinomial(values.float().softmax(dim=-1), 1)
             codes.append(indices.gather(-1, choice))
             if i + 1 < self.n_codes:
                 position = self.context_len + 1 + i
@@ -114,7 +114,7 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
             codes = self.tokenizer.encode(actions)
         logits = self.prior(self._context(batch), codes)
         token_valid = self._valid_tokens(action_is_pad, codes)
-        ce = F.cross_entropy(logits.flatten(0, 1), codes.flatten(), reduction="none").view_as(codes)
+        ce = F.cross_entropy(logits.flatten(0, 1).float(), codes.flatten(), reduction="none").view_as(codes)
         loss = (ce * token_valid).sum() / token_valid.sum().clamp(min=1)
         metrics = {"stage": 2, "prior_ce": loss.item(),
                    "code_accuracy": ((logits.argmax(-1) == codes).float() * token_valid).sum().item()
@@ -140,7 +140,7 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
         decoder = self.tokenizer.decoder
         decoder.train()
         decoder.requires_grad_(True)
-        sampled = torch.multinomial(logits.detach().flatten(0, 1).softmax(-1), 1).view(logits.shape[:2])
+        sampled = torch.multinomial(logits.detach().flatten(0, 1).float().softmax(-1), 1).view(logits.shape[:2])
         decoded = self.tokenizer.normalize(self.tokenizer.decode(sampled))
         error = (decoded - self.tokenizer.normalize(actions)).abs().mean(-1)
         if action_is_pad is None:
