@@ -156,7 +156,7 @@ EXPECTED = {  # feature -> shape, fps, task strings per episode
                    ["Push the T-shaped block onto the T-shaped target."] * 3),
     "vqbet-kitchen": ({"observation.state": (30,), "action": (9,)}, 12, KITCHEN_TASK_STRINGS),
     "vqbet-ant": ({"observation.state": (29,), "observation.environment_state": (4,), "action": (8,)}, 10,
-                  ["Reach the four corner goals."] * 3),
+                  ["reach all four corners of the arena"] * 3),
     "minari-kitchen": ({"observation.state": (30,), "action": (9,)}, 12, KITCHEN_TASK_STRINGS),
 }
 

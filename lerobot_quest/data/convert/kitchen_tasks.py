@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import numpy as np
+from gymnasium_robotics.envs.franka_kitchen.kitchen_env import BONUS_THRESH, OBS_ELEMENT_GOALS, OBS_ELEMENT_INDICES
 
 
 def completed_tasks(state: np.ndarray) -> list[str]:
     """Tasks whose object joints come within FrankaKitchen-v1's completion threshold, ordered by first completion.
 
-    `state` is (T, 30) `observation.state` (robot + object qpos), which FrankaKitchen-v1's task indices address.
+    `state` is (T, 30) `observation.state` (robot + object qpos), which gymnasium-robotics' task indices address;
+    the test is gymnasium-robotics' own (the one the `kitchen` env scores with), and the strings read like the
+    env's `task_description` ("microwave, kettle").
     """
-    from gymnasium_robotics.envs.franka_kitchen.kitchen_env import BONUS_THRESH, OBS_ELEMENT_GOALS, OBS_ELEMENT_INDICES
-
     first_step = {}
     for task, indices in OBS_ELEMENT_INDICES.items():
         distance = np.linalg.norm(state[:, indices] - OBS_ELEMENT_GOALS[task], axis=1)

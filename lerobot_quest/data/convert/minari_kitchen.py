@@ -63,8 +63,8 @@ def minari_kitchen_episodes(source: Path, keys: list[str], cfg: MinariKitchenCon
     with open_hdf5(source, "Minari dataset file") as handle:
         for key in tqdm(keys, desc="minari kitchen episodes", unit="ep"):
             observations = handle[key]["observations"]["observation"][()][:-1]
-            state = np.concatenate([observations[:, KITCHEN_OBS59_ROBOT_QPOS], observations[:, KITCHEN_OBS59_OBJECT_QPOS]],
-                                   axis=1).astype(np.float32)
+            state = np.concatenate([observations[:, KITCHEN_OBS59_ROBOT_QPOS],
+                                    observations[:, KITCHEN_OBS59_OBJECT_QPOS]], axis=1).astype(np.float32)
             action = handle[key]["actions"][()].astype(np.float32)
             check_finite(state, f"{key}/observations/observation", source)
             check_finite(action, f"{key}/actions", source)

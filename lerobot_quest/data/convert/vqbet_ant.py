@@ -34,8 +34,8 @@ SOURCES = {"observation.state": ("ob_save", ANT_OBS41_STATE),
 class AntConvertConfig(ConvertConfig):
     # The bundle's multimodal-Ant folder (`ob_save.npy`, `goal_save.npy`, `a_save.npy`, `mask_save.npy`).
     input: Path = Path("data/vqbet_datasets_for_release/ant")
-    # Task string of every episode (the source has none).
-    task: str = "Reach the four corner goals."
+    # Task string of every episode (the source has none); the default is the `ant_multimodal` env's.
+    task: str = "reach all four corners of the arena"
 
 
 def ant_episodes(arrays: dict[str, np.ndarray], lengths: np.ndarray, cfg: AntConvertConfig) -> Iterator[list[Frame]]:
