@@ -45,6 +45,7 @@ class Mode:
     shots: int
     finetune_steps: int
     quest_preset: str
+    episode_length: int = 200  # evaluation steps before an episode counts as failed
     diffusion_args: tuple[str, ...] = field(default_factory=tuple)
 
 
@@ -88,9 +89,10 @@ def record(tasks: tuple[str, ...], episodes: int, root: Path, seed: int) -> Path
     return root
 
 
-def evaluate(checkpoint: Path, tasks: tuple[str, ...], episodes: int) -> dict[str, float]:
-    info = harness.evaluate(checkpoint, MetaWorldStateEnvConfig(task=",".join(tasks)), episodes,
-                            batch_size=min(episodes, 5), seed=EVAL_SEED)
+def evaluate(checkpoint: Path, tasks: tuple[str, ...], mode: Mode) -> dict[str, float]:
+    env = MetaWorldStateEnvConfig(task=",".join(tasks), episode_length=mode.episode_length)
+    info = harness.evaluate(checkpoint, env, mode.episodes,
+                            batch_size=min(mode.episodes, 5), seed=EVAL_SEED)
     return harness.success_per_task(info, list(tasks))
 
 
@@ -174,7 +176,7 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--peers", nargs="+", choices=PEERS, default=list(PEERS))
     parser.add_argument("--tasks", nargs="+", help="training tasks (overrides the mode's)")
     parser.add_argument("--held-out", nargs="+", help="few-shot tasks (overrides the mode's)")
-    for name in ("demos", "steps", "tokenizer-steps", "batch-size", "episodes", "finetune-steps"):
+    for name in ("demos", "steps", "tokenizer-steps", "batch-size", "episodes", "finetune-steps", "episode-length"):
         parser.add_argument(f"--{name}", type=int, help="overrides the mode's value")
     parser.add_argument("--work-dir", type=Path, help="keep datasets and checkpoints here (default: a temp dir)")
     parser.add_argument("--results-dir", type=Path, default=harness.RESULTS_DIR)
@@ -185,7 +187,7 @@ def main() -> None:
     args = parse_args()
     mode = MODES[args.mode]
     overrides = {k: getattr(args, k) for k in ("demos", "steps", "tokenizer_steps", "batch_size", "episodes",
-                                               "finetune_steps") if getattr(args, k) is not None}
+                                               "finetune_steps", "episode_length") if getattr(args, k) is not None}
     if args.tasks:
         overrides["tasks"] = tuple(args.tasks)
     if args.held_out:
@@ -202,11 +204,11 @@ def main() -> None:
             print(f"... {peer}: multitask training", flush=True)
             trained = harness.train(peer_args(peer, mode), train_data, work / f"{peer}_multitask", mode.steps,
                                     mode.batch_size, SEED)
-            multitask = evaluate(trained.checkpoint, mode.tasks, mode.episodes)
+            multitask = evaluate(trained.checkpoint, mode.tasks, mode)
             print(f"... {peer}: {mode.shots}-shot fine-tuning", flush=True)
             tuned = harness.train(finetune_args(peer, trained.checkpoint), shot_data, work / f"{peer}_fewshot",
                                   mode.finetune_steps, mode.batch_size, SEED)
-            fewshot = evaluate(tuned.checkpoint, mode.held_out, mode.episodes)
+            fewshot = evaluate(tuned.checkpoint, mode.held_out, mode)
             results[peer] = {"train": vars(trained), "finetune": vars(tuned), "multitask": multitask,
                              "fewshot": fewshot}
             print(f"    multitask {multitask} / few-shot {fewshot}", flush=True)

@@ -16,3 +16,32 @@ def test_speed_benchmark_smoke(tmp_path):
                    check=True, capture_output=True, timeout=600)
     rows = json.loads((tmp_path / "speed.json").read_text())["rows"]
     assert len(rows) == 1 and (tmp_path / "speed.md").is_file()
+
+
+def _run(script: str, tmp_path: Path, *args: str) -> dict:
+    subprocess.run([sys.executable, str(BENCHMARKS / script), *args, "--results-dir", str(tmp_path)],
+                   check=True, capture_output=True, timeout=900)
+    name = Path(script).stem
+    assert (tmp_path / f"{name}.md").is_file() and (tmp_path / f"{name}.png").is_file()
+    return json.loads((tmp_path / f"{name}.json").read_text())
+
+
+def test_metaworld_benchmark_smoke(tmp_path):
+    results = _run("metaworld_ml45.py", tmp_path, "--peers", "quest_vqbet", "--tasks", "reach-v3", "--held-out",
+                   "door-lock-v3", "--demos", "1", "--steps", "2", "--tokenizer-steps", "1", "--batch-size", "4",
+                   "--episodes", "1", "--episode-length", "5", "--finetune-steps", "1")["results"]
+    assert set(results["quest_vqbet"]["multitask"]) == {"reach-v3"}
+    assert set(results["quest_vqbet"]["fewshot"]) == {"door-lock-v3"}
+
+
+def test_tokenizer_benchmark_smoke(tmp_path):
+    rows = _run("tokenizer_quality.py", tmp_path, "--tasks", "reach-v3", "--demos", "2", "--steps", "2")["rows"]
+    assert len(rows) == 5 and all(0 < row["codebook_usage"] <= 1 for row in rows.values())
+
+
+def test_vqbet_comparison_smoke(tmp_path):
+    results = _run("vqbet_comparison.py", tmp_path, "--tasks", "reach-v3", "--demos", "1", "--steps", "2",
+                   "--tokenizer-steps", "1", "--batch-size", "4", "--episodes", "1", "--episode-length", "5")["results"]
+    assert set(results) == {"quest_vqbet", "vqbet"}
+    for result in results.values():
+        assert 0 < result["codebook_usage"]["layer 1"] <= 1 and result["latency"]["calls"] > 0
