@@ -14,7 +14,7 @@ from lerobot.envs.factory import make_env
 
 from lerobot_quest.data.generate import GenerateConfig, generate
 from lerobot_quest.envs.ant import ANT_GOALS, AntMultimodalEnvConfig, ant_features
-from lerobot_quest.envs.kitchen import KITCHEN_TASK_INDICES, KitchenEnvConfig, kitchen_features
+from lerobot_quest.envs.kitchen import KitchenEnvConfig, kitchen_features
 from lerobot_quest.envs.maze import MAZE_FPS, MAZE_GOALS, MazeEnvConfig, maze_features
 from lerobot_quest.envs.multigoal import GoalProgress, goal_order_entropy, points_within, reach_fractions
 from tests.conftest import TINY_QUEST, load_json, run_cli, train
@@ -74,7 +74,8 @@ def test_goal_order_entropy_and_reach_fractions():
     assert goal_order_entropy([[0, 1], [1, 0], [0, 1], [1, 0]]) == pytest.approx(1.0)
     # pk-entropy: episodes with fewer than k goals do not count; the rest count by their first k goals.
     orders = [[0, 1, 2, 3], [0, 1, 3, 2], [1, 0], [2]]
-    assert goal_order_entropy(orders, length=2) == pytest.approx(-(2 / 3) * math.log2(2 / 3) - (1 / 3) * math.log2(1 / 3))
+    p = np.array([2 / 3, 1 / 3])  # (0, 1) twice, (1, 0) once
+    assert goal_order_entropy(orders, length=2) == pytest.approx(-(p * np.log2(p)).sum())
     assert goal_order_entropy(orders, length=4) == pytest.approx(1.0)
     assert goal_order_entropy([[0]], length=2) == 0.0
     assert reach_fractions(orders, 4) == [1.0, 0.75, 0.5, 0.5]
@@ -114,6 +115,8 @@ def test_ant_arena_physics_and_goals():
     assert 7.0 <= obs["agent_pos"][0, 0] <= 9.0 and 7.0 <= obs["agent_pos"][0, 1] <= 9.0
     assert env.model.opt.timestep == 0.02 and env.dt == pytest.approx(0.1)
     assert env.model.actuator_gear[:, 0].tolist() == [1.0] * 8 and env.action_space.high.tolist() == [30.0] * 8
+    walls = [env.model.geom(f"wall_{i}") for i in range(16)]  # the ring of 8x8 blocks around [-4, 20]^2
+    assert {tuple(w.pos[:2]) for w in walls} >= {(-8.0, -8.0), (24.0, 24.0), (8.0, -8.0), (-8.0, 16.0)}
     for step in range(3):
         obs, reward, terminated, truncated, info = vec.step(vec.action_space.sample())
     assert truncated[0] and not terminated[0] and info["final_info"]["goals_reached"][0] == 0
@@ -129,7 +132,7 @@ def test_ant_arena_physics_and_goals():
 
 
 def test_kitchen_tasks_completed_by_setting_joints():
-    from gymnasium_robotics.envs.franka_kitchen.kitchen_env import OBS_ELEMENT_GOALS
+    from gymnasium_robotics.envs.franka_kitchen.kitchen_env import OBS_ELEMENT_GOALS, OBS_ELEMENT_INDICES
 
     vec, env = single_env(KitchenEnvConfig(tasks=["microwave", "kettle"], episode_length=2,
                                            obs_type="pixels_state", image_size=32))
@@ -141,7 +144,7 @@ def test_kitchen_tasks_completed_by_setting_joints():
     assert reward[0] == 0.0
     for task in ("kettle", "microwave"):
         qpos = env._env.data.qpos.copy()
-        qpos[KITCHEN_TASK_INDICES[task]] = OBS_ELEMENT_GOALS[task]
+        qpos[OBS_ELEMENT_INDICES[task]] = OBS_ELEMENT_GOALS[task]
         env.set_joint_positions(qpos)
         obs, reward, terminated, truncated, info = env.step(np.zeros(9))
         assert reward == 1.0
@@ -207,9 +210,11 @@ def test_tiny_quest_trains_and_lerobot_eval_runs(env_type, maze_dataset, tmp_pat
     else:
         dataset = _write(tmp_path / "ant_random", AntMultimodalEnvConfig(), ant_features(), 30.0)
     run = tmp_path / "run"
-    train(dataset, run, *TINY_QUEST, "--steps=2", "--save_freq=2", "--policy.tokenizer_steps=1")
+    env_args = [f"--env.type={env_type}", "--env.episode_length=8", "--env.image_size=32"]
+    train(dataset, run, *TINY_QUEST, *env_args, "--env_eval_freq=0", "--steps=2", "--save_freq=2",
+          "--policy.tokenizer_steps=1")
     run_cli("lerobot-eval", f"--policy.path={run / 'checkpoints' / 'last' / 'pretrained_model'}",
-            f"--env.type={env_type}", "--env.episode_length=8", "--env.image_size=32", "--eval.n_episodes=1",
+            *env_args, "--eval.n_episodes=1",
             "--eval.batch_size=1", "--eval.use_async_envs=false", f"--output_dir={tmp_path / 'eval'}",
             "--policy.device=cpu")
     overall = load_json(tmp_path / "eval" / "eval_info.json")["overall"]

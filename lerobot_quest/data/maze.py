@@ -62,3 +62,5 @@ def maze_episodes(n_episodes: int, seed: int, noise: float, episode_length: int,
     env.close()
     if kept < n_episodes:
         logging.warning("maze: only %d of %d expert episodes succeeded in %d attempts", kept, n_episodes, tried)
+    else:
+        logging.info("maze: %d expert episodes succeeded in %d attempts", kept, tried)

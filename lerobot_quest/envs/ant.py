@@ -11,6 +11,7 @@ flags (4, 0/1, in goal order). Our layout keeps the meaningful parts under LeRob
   goal_save[..., 8:12] (41-d obs[37:41]). A memoryless policy cannot otherwise know which corners remain.
 - `action` float32 (8,): motor torques in [-30, 30], actuators in the MJCF order hip_4, ankle_4, hip_1, ankle_1,
   hip_2, ankle_2, hip_3, ankle_3.
+- `observation.image` uint8 (H, W, 3), a top-down view of the arena, only with `obs_type=pixels_state`.
 
 Timestep 0.02 s x frame_skip 5 = 0.1 s per step: `ANT_FPS` = 10.
 """
@@ -45,15 +46,8 @@ ANT_GOAL_NAMES = [f"goal_{i}_reached" for i in range(len(ANT_GOALS))]
 ANT_OBS41_STATE = slice(0, 29)
 ANT_OBS41_GOAL_CORNERS = slice(29, 37)
 ANT_OBS41_GOALS_REACHED = slice(37, 41)
-
-
-def ant_features() -> dict:
-    """LeRobotDataset features of a multimodal-Ant dataset."""
-    return {
-        "observation.state": {"dtype": "float32", "shape": (ANT_STATE_DIM,), "names": ANT_STATE_NAMES},
-        "observation.environment_state": {"dtype": "float32", "shape": (len(ANT_GOALS),), "names": ANT_GOAL_NAMES},
-        "action": {"dtype": "float32", "shape": (ANT_ACTION_DIM,), "names": ANT_ACTUATORS},
-    }
+# The task string the env reports (and that ant datasets should store, so the two match).
+ANT_TASK_DESCRIPTION = "reach all four corners of the arena"
 ANT_REACH_RADIUS = 1.5
 ANT_START_RANGE = (7.0, 9.0)  # start xy uniform in [7, 9]^2, the arena's centre
 ANT_EPISODE_LENGTH = 1200
@@ -61,6 +55,21 @@ ANT_TIMESTEP, ANT_FRAME_SKIP, ANT_TORQUE_LIMIT = 0.02, 5, 30.0
 # The authors' arena: the ring of 8x8 wall blocks around the open 3x3-block square [-4, 20]^2.
 ANT_WALL_CENTRES = [(x, y) for x in (-8, 0, 8, 16, 24) for y in (-8, 0, 8, 16, 24) if x in (-8, 24) or y in (-8, 24)]
 OBS_TYPES = ("state", "pixels_state")
+
+
+def ant_features(obs_type: str = "state", image_size: int = 64) -> dict:
+    """LeRobotDataset features of a multimodal-Ant dataset (`obs_type` "state" or "pixels_state")."""
+    if obs_type not in OBS_TYPES:
+        raise ValueError(f"obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
+    features = {
+        "observation.state": {"dtype": "float32", "shape": (ANT_STATE_DIM,), "names": ANT_STATE_NAMES},
+        "observation.environment_state": {"dtype": "float32", "shape": (len(ANT_GOALS),), "names": ANT_GOAL_NAMES},
+        "action": {"dtype": "float32", "shape": (ANT_ACTION_DIM,), "names": ANT_ACTUATORS},
+    }
+    if obs_type == "pixels_state":
+        features["observation.image"] = {"dtype": "image", "shape": (image_size, image_size, 3),
+                                         "names": ["height", "width", "channel"]}
+    return features
 
 
 class MultimodalAntEnv(AntEnv):
@@ -80,7 +89,7 @@ class MultimodalAntEnv(AntEnv):
                          render_mode="rgb_array", width=image_size, height=image_size, camera_name="topview")
         self.metadata = MultimodalAntEnv.metadata  # AntEnv overwrites it with its own
         self.obs_type = obs_type
-        self.task_description = "reach all four corners of the arena"
+        self.task_description = ANT_TASK_DESCRIPTION
         self._max_episode_steps = episode_length
         self.goals = np.array(ANT_GOALS)
         self.progress = GoalProgress(len(ANT_GOALS))

@@ -1,11 +1,12 @@
-"""Franka Kitchen for `lerobot-train` / `lerobot-eval` (`--env.type=kitchen`), on gymnasium-robotics' `FrankaKitchen-v1`.
+"""Franka Kitchen for `lerobot-train` / `lerobot-eval` (`--env.type=kitchen`): gymnasium-robotics' FrankaKitchen-v1.
 
 Dataset / observation layout (what the converters write and this env returns):
 
 - `observation.state` float32 (30,) = [9 robot joint qpos | 21 object qpos]. This is relay-kitchen/BeT
   `observations_seq.npy[..., :30]`, and Minari/D4RL kitchen `observation[:9]` + `observation[18:39]` (the 59-d
   FrankaKitchen-v1 observation is [9 robot qpos | 9 robot qvel | 21 object qpos | 20 object qvel]). Indices
-  9.. are the object joints in the order of `KITCHEN_OBJECT_NAMES`, so `KITCHEN_TASK_INDICES` index this vector.
+  9.. are the object joints in the order of `KITCHEN_OBJECT_NAMES`, so gymnasium-robotics' `OBS_ELEMENT_INDICES`
+  (which entries each task is judged on) index this vector.
 - `action` float32 (9,): joint velocity targets of the 7 arm joints and the 2 fingers, in [-1, 1].
 - `observation.image` uint8 (H, W, 3), only with `obs_type=pixels_state`.
 
@@ -23,12 +24,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from gymnasium_robotics.envs.franka_kitchen.kitchen_env import OBS_ELEMENT_INDICES, KitchenEnv
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
 
-from lerobot_quest.envs.multigoal import GoalProgress, fast_render_settings, make_vector_env
+from lerobot_quest.envs.multigoal import GoalProgress, fast_render_settings, import_gymnasium_robotics, make_vector_env
 
 OBS_TYPES = ("state", "pixels_state")
 KITCHEN_FPS = 12
@@ -49,8 +49,11 @@ KITCHEN_OBS59_OBJECT_QPOS = slice(18, 39)
 KITCHEN_TASKS = ("microwave", "kettle", "light switch", "slide cabinet", "hinge cabinet", "top burner",
                  "bottom burner")
 KITCHEN_DEFAULT_IMAGE_SIZE = 112  # VQ-BeT's image-kitchen resolution
-# Which entries of `observation.state` each task is judged on (gymnasium-robotics' own table, qpos indices).
-KITCHEN_TASK_INDICES = {task: OBS_ELEMENT_INDICES[task] for task in KITCHEN_TASKS}
+
+
+def kitchen_task_description(tasks: Sequence[str] = KITCHEN_TASKS) -> str:
+    """The task string the env reports for `tasks` (and that kitchen datasets should store, so the two match)."""
+    return ", ".join(tasks)
 
 
 def kitchen_features(obs_type: str = "state", image_size: int = KITCHEN_DEFAULT_IMAGE_SIZE) -> dict:
@@ -80,8 +83,11 @@ class KitchenStateEnv(gym.Env):
             raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
         self.tasks = check_tasks(tasks)
         self.obs_type = obs_type
-        self.task_description = ", ".join(self.tasks)
+        self.task_description = kitchen_task_description(self.tasks)
         self._max_episode_steps = episode_length
+        import_gymnasium_robotics("kitchen")
+        from gymnasium_robotics.envs.franka_kitchen.kitchen_env import KitchenEnv
+
         self._env = KitchenEnv(tasks_to_complete=list(self.tasks), render_mode="rgb_array", width=image_size,
                                height=image_size)
         fast_render_settings(self._env.model)

@@ -20,7 +20,6 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-import gymnasium_robotics
 import mujoco
 import numpy as np
 from gymnasium import spaces
@@ -30,7 +29,8 @@ from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE
 
 from lerobot_quest.envs.multigoal import (GOAL_COLOURS, GoalProgress, add_goal_markers, add_walls,
-                                          fast_render_settings, make_vector_env, points_within)
+                                          fast_render_settings, import_gymnasium_robotics, make_vector_env,
+                                          points_within)
 
 MAZE_FRAME_SKIP = 10
 MAZE_FPS = 10
@@ -38,6 +38,13 @@ MAZE_GOALS = ((-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0))
 MAZE_GOAL_NAMES = [f"goal_{i}_reached" for i in range(len(MAZE_GOALS))]
 MAZE_STATE_DIM, MAZE_ACTION_DIM = 4, 2
 OBS_TYPES = ("state", "pixels_state")
+# The task string the env reports (and the expert's datasets store).
+MAZE_TASK_DESCRIPTION = "reach all four corners of the maze"
+MAZE_REACH_RADIUS = 0.25
+MAZE_HALF_WIDTH = 1.5  # the arena's inner walls are at x, y = +-1.5 (three 1x1 cells)
+MAZE_START_HALF_RANGE = 0.25  # start xy uniform in the centre cell's middle [-0.25, 0.25]^2
+MAZE_MAX_SPEED = 5.0  # PointMaze's velocity clip
+DEFAULT_EPISODE_LENGTH = 100
 
 
 def maze_features(obs_type: str = "state", image_size: int = 64) -> dict:
@@ -53,12 +60,6 @@ def maze_features(obs_type: str = "state", image_size: int = 64) -> dict:
         features["observation.image"] = {"dtype": "image", "shape": (image_size, image_size, 3),
                                          "names": ["height", "width", "channel"]}
     return features
-MAZE_REACH_RADIUS = 0.25
-MAZE_HALF_WIDTH = 1.5  # the arena's inner walls are at x, y = +-1.5 (three 1x1 cells)
-MAZE_START_HALF_RANGE = 0.25  # start xy uniform in the centre cell's middle [-0.25, 0.25]^2
-MAZE_MAX_SPEED = 5.0  # PointMaze's velocity clip
-DEFAULT_EPISODE_LENGTH = 100
-POINT_XML = Path(gymnasium_robotics.__file__).parent / "envs" / "assets" / "point" / "point.xml"
 
 
 class _PointMass(MujocoEnv):
@@ -67,12 +68,12 @@ class _PointMass(MujocoEnv):
     metadata = {"render_modes": ["rgb_array"], "render_fps": MAZE_FPS}
 
     def __init__(self, image_size: int):
-        super().__init__(str(POINT_XML), MAZE_FRAME_SKIP, observation_space=None, render_mode="rgb_array",
+        point_xml = Path(import_gymnasium_robotics("maze").__file__).parent / "envs" / "assets" / "point" / "point.xml"
+        super().__init__(str(point_xml), MAZE_FRAME_SKIP, observation_space=None, render_mode="rgb_array",
                          width=image_size, height=image_size, camera_name="top")
 
     def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
         spec = mujoco.MjSpec.from_file(self.fullpath)
-        spec.worldbody.first_body().first_geom().rgba = [0.1, 0.1, 0.9, 1.0]  # the (transparent) ball, made visible
         w, t = MAZE_HALF_WIDTH, 0.25
         add_walls(spec, [((0, w + t, 0.2), (w + 2 * t, t, 0.2)), ((0, -w - t, 0.2), (w + 2 * t, t, 0.2)),
                          ((w + t, 0, 0.2), (t, w, 0.2)), ((-w - t, 0, 0.2), (t, w, 0.2))])
@@ -109,7 +110,7 @@ class FourGoalMazeEnv(gym.Env):
         if obs_type not in OBS_TYPES:
             raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
         self.obs_type = obs_type
-        self.task_description = "reach all four corners of the maze"
+        self.task_description = MAZE_TASK_DESCRIPTION
         self._max_episode_steps = episode_length
         self._sim = _PointMass(image_size)
         self.goals = np.array(MAZE_GOALS)

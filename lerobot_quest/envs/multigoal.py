@@ -1,4 +1,5 @@
-"""Goal bookkeeping and multimodality metrics shared by the multi-goal envs (ant_multimodal, maze, kitchen).
+"""Goal bookkeeping, multimodality metrics and MuJoCo helpers shared by the multi-goal envs (ant_multimodal, maze,
+kitchen).
 
 Each episode records which goals (or tasks) were reached and in which order. `info` carries
 `goals_reached` (count), `goal_order` (indices in the env's goal list, first reached first) and `is_success`
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable, Hashable, Iterable, Sequence
+from types import ModuleType
 
 import gymnasium as gym
 import mujoco
@@ -113,3 +115,13 @@ def make_vector_env(factory: Callable[[], gym.Env], n_envs: int, use_async_envs:
     """`n_envs` copies of an env, as LeRobot's own EnvConfig.create_envs builds them (same-step autoreset)."""
     vector_cls = gym.vector.AsyncVectorEnv if use_async_envs and n_envs > 1 else gym.vector.SyncVectorEnv
     return vector_cls([factory for _ in range(n_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+
+
+def import_gymnasium_robotics(env_type: str) -> ModuleType:
+    """gymnasium-robotics (an optional extra), imported when an env that needs it is built."""
+    try:
+        import gymnasium_robotics
+    except ImportError as err:
+        raise ImportError(f"env.type={env_type} needs gymnasium-robotics: "
+                          "pip install 'lerobot_policy_quest[kitchen]'") from err
+    return gymnasium_robotics
