@@ -60,7 +60,7 @@ def write_libero(folder: Path, drop: str | None = None, short: str | None = None
                 group.create_dataset("states", data=rng.normal(size=(length, 40)))
                 obs = {"agentview_rgb": rng.integers(0, 256, (length, IMAGE, IMAGE, 3), dtype=np.uint8),
                        "eye_in_hand_rgb": rng.integers(0, 256, (length, IMAGE, IMAGE, 3), dtype=np.uint8),
-                       "ee_pos": rng.normal(size=(length, 3)), "ee_ori": rng.normal(size=(length, 3)),
+                       "ee_pos": rng.normal(size=(length, 3)), "ee_ori": rng.uniform(-1, 1, (length, 3)),
                        "gripper_states": rng.normal(size=(length, 2)), "joint_states": rng.normal(size=(length, 7))}
                 obs["ee_states"] = np.concatenate([obs["ee_pos"], obs["ee_ori"]], axis=1)
                 for key, value in obs.items():
@@ -196,19 +196,35 @@ def test_converted_dataset_loads_with_env_features(converted, fmt):
     assert [int(dataset[i]["episode_index"]) for i in (0, LENGTHS[0] - 1, LENGTHS[0])] == [0, 0, 1]
 
 
-def test_libero_values_state_and_rotated_images(converted):
+def _quaternion_xyzw(axis_angle: np.ndarray) -> np.ndarray:
+    angle = np.linalg.norm(axis_angle)
+    return np.concatenate([axis_angle / angle * np.sin(angle / 2), [np.cos(angle / 2)]])
+
+
+def test_libero_frames_equal_lerobot_env_observations_after_its_processor(converted):
+    """Feed the file's raw robosuite frame and robot state through LeRobot's own env path (`preprocess_observation`
+    + `LiberoProcessorStep`): the result is the converted frame, images (rotated 180 degrees) and 8-d state alike."""
+    from lerobot.envs.utils import preprocess_observation
+    from lerobot.processor import LiberoProcessorStep
+
     source, root = converted["libero"]
     dataset = LeRobotDataset(f"local/{root.name}", root=root)
+    step = 4
+    frame = dataset[LENGTHS[0] + step]  # task 0, demo_1
     with h5py.File(source / "task_0_demo.hdf5") as handle:
-        demo = handle["data/demo_1"]
-        step = 4
-        frame = dataset[LENGTHS[0] + step]
-        state = np.concatenate([demo["obs/ee_pos"][step], demo["obs/ee_ori"][step], demo["obs/gripper_states"][step]])
-        np.testing.assert_allclose(frame["observation.state"].numpy(), state, rtol=1e-6)
-        np.testing.assert_allclose(frame["action"].numpy(), demo["actions"][step], rtol=1e-6)
-        # LeRobot's LiberoProcessorStep rotates the robosuite (OpenGL) frames by 180 degrees; so does the converter.
-        image = (frame["observation.images.image2"].numpy().transpose(1, 2, 0) * 255).round().astype(np.uint8)
-        np.testing.assert_array_equal(image, demo["obs/eye_in_hand_rgb"][step][::-1, ::-1])
+        obs = {key: value[step] for key, value in handle["data/demo_1/obs"].items()}
+        action = handle["data/demo_1/actions"][step]
+    batch = lambda x: np.asarray(x)[None]  # noqa: E731  (a vector env of one)
+    raw = {"pixels": {"image": batch(obs["agentview_rgb"]), "image2": batch(obs["eye_in_hand_rgb"])},
+           "robot_state": {"eef": {"pos": batch(obs["ee_pos"]), "quat": batch(_quaternion_xyzw(obs["ee_ori"])),
+                                   "mat": batch(np.eye(3))},
+                           "gripper": {"qpos": batch(obs["gripper_states"]), "qvel": batch(np.zeros(2))},
+                           "joints": {"pos": batch(obs["joint_states"]), "vel": batch(np.zeros(7))}}}
+    env_obs = LiberoProcessorStep().observation(preprocess_observation(raw))
+    for key in ("observation.images.image", "observation.images.image2"):
+        np.testing.assert_allclose(frame[key].numpy(), env_obs[key][0].numpy(), atol=1e-6)
+    np.testing.assert_allclose(frame["observation.state"].numpy(), env_obs["observation.state"][0].numpy(), atol=1e-5)
+    np.testing.assert_allclose(frame["action"].numpy(), action, rtol=1e-6)
 
 
 def test_pusht_keypoints_match_gym_pusht():
@@ -292,6 +308,11 @@ def _truncate(path: Path) -> Path:
     return path
 
 
+def _corrupt_zarr(store: Path, name: str) -> Path:
+    (store / "data" / "action" / name).write_bytes(b"garbage{")
+    return store
+
+
 BAD_INPUTS = {
     # corrupt / unreadable
     "libero-not-hdf5": ("libero", lambda t: _corrupt(write_libero(t / "l") / "task_1_demo.hdf5"),
@@ -302,7 +323,11 @@ BAD_INPUTS = {
     "ant-npy-garbage": ("vqbet-ant", lambda t: (_corrupt(write_ant(t / "a") / "a_save.npy"), t / "a")[1],
                         r"a_save\.npy: cannot read a_save\.npy"),
     "pusht-not-a-store": ("pusht-zarr", lambda t: (t / "p.zarr").mkdir() or t / "p.zarr",
-                          r"p\.zarr: (cannot open as a zarr group|missing zarr array)"),
+                          r"p\.zarr: cannot open as a zarr group"),
+    "pusht-corrupt-array-metadata": ("pusht-zarr", lambda t: _corrupt_zarr(write_pusht(t / "p.zarr"), ".zarray"),
+                                     r"p\.zarr: cannot open zarr array 'data/action' \(JSONDecodeError"),
+    "pusht-corrupt-chunk": ("pusht-zarr", lambda t: _corrupt_zarr(write_pusht(t / "p.zarr"), "0.0"),
+                            r"p\.zarr: cannot read 'data/action'"),
     # truncated
     "pusht-ends-past-data": ("pusht-zarr", lambda t: write_pusht(t / "p.zarr", ends=[12, 27, 40]),
                              r"p\.zarr: 'meta/episode_ends' ends at step 40 but 'data/action' has 37"),

@@ -50,6 +50,14 @@ def check_finite(array: np.ndarray, key: str, source: Path) -> None:
         raise ConvertInputError(f"{source}: {key!r} contains NaN or infinite values")
 
 
+def read_array(array, key: str, source: Path, index=()) -> np.ndarray:
+    """`array[index]` of an HDF5 dataset or zarr array as numpy; a damaged chunk is reported with key and file."""
+    try:
+        return np.asarray(array[index])
+    except Exception as error:  # h5py raises OSError, the zarr codecs ValueError/RuntimeError/...
+        raise ConvertInputError(f"{source}: cannot read {key!r} ({type(error).__name__}: {error})") from error
+
+
 def load_npy(path: Path, what: str) -> np.ndarray:
     """Memory-map a .npy file (shapes are checked before anything is read)."""
     require_file(path, what)

@@ -22,7 +22,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_quest.data.convert.inputs import (ConvertConfig, ConvertInputError, check_finite, check_length,
-                                               check_shape, hdf5_item, open_hdf5)
+                                               check_shape, hdf5_item, open_hdf5, read_array)
 from lerobot_quest.data.writer import Frame, episode_frames, write_dataset
 
 LIBERO_FPS = 20
@@ -135,12 +135,14 @@ def libero_episodes(demos: list[_Demo]) -> Iterator[list[Frame]]:
         with open_hdf5(source, "LIBERO demonstration file") as handle:
             flip = _image_flip(handle["data"])
             for demo in (demo for demo in demos if demo.source == source):
-                group = handle["data"][demo.key]
-                actions = group["actions"][()].astype(np.float32)
-                state = np.concatenate([group["obs"][part][()] for part in STATE_PARTS], axis=1).astype(np.float32)
-                check_finite(actions, f"data/{demo.key}/actions", source)
-                check_finite(state, f"data/{demo.key}/obs/{{{','.join(STATE_PARTS)}}}", source)
-                images = {feature: np.ascontiguousarray(group["obs"][camera][()][flip])
+                group, prefix = handle["data"][demo.key], f"data/{demo.key}"
+                actions = read_array(group["actions"], f"{prefix}/actions", source).astype(np.float32)
+                state = np.concatenate([read_array(group["obs"][part], f"{prefix}/obs/{part}", source)
+                                        for part in STATE_PARTS], axis=1).astype(np.float32)
+                check_finite(actions, f"{prefix}/actions", source)
+                check_finite(state, f"{prefix}/obs/{{{','.join(STATE_PARTS)}}}", source)
+                images = {feature: np.ascontiguousarray(read_array(group["obs"][camera], f"{prefix}/obs/{camera}",
+                                                                   source)[flip])
                           for camera, feature in CAMERAS.items()}
                 yield episode_frames({**images, "observation.state": state, "action": actions}, demo.task)
                 progress.update(1)

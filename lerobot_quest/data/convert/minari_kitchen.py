@@ -19,7 +19,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_quest.data.convert.inputs import (ConvertConfig, ConvertInputError, check_finite, check_shape, hdf5_item,
-                                               open_hdf5)
+                                               open_hdf5, read_array)
 from lerobot_quest.data.convert.kitchen_tasks import kitchen_task
 from lerobot_quest.data.writer import Frame, episode_frames, write_dataset
 from lerobot_quest.envs.kitchen import (KITCHEN_ACTION_DIM, KITCHEN_FPS, KITCHEN_OBS59_OBJECT_QPOS,
@@ -62,10 +62,11 @@ def scan_minari_kitchen(source: Path) -> list[str]:
 def minari_kitchen_episodes(source: Path, keys: list[str], cfg: MinariKitchenConvertConfig) -> Iterator[list[Frame]]:
     with open_hdf5(source, "Minari dataset file") as handle:
         for key in tqdm(keys, desc="minari kitchen episodes", unit="ep"):
-            observations = handle[key]["observations"]["observation"][()][:-1]
+            observations = read_array(handle[key]["observations"]["observation"], f"{key}/observations/observation",
+                                      source)[:-1]
             state = np.concatenate([observations[:, KITCHEN_OBS59_ROBOT_QPOS],
                                     observations[:, KITCHEN_OBS59_OBJECT_QPOS]], axis=1).astype(np.float32)
-            action = handle[key]["actions"][()].astype(np.float32)
+            action = read_array(handle[key]["actions"], f"{key}/actions", source).astype(np.float32)
             check_finite(state, f"{key}/observations/observation", source)
             check_finite(action, f"{key}/actions", source)
             yield episode_frames({"observation.state": state, "action": action}, kitchen_task(state, cfg.task))

@@ -19,7 +19,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_quest.data.convert.inputs import (ConvertConfig, ConvertInputError, check_finite, check_length,
-                                               check_shape)
+                                               check_shape, read_array)
 from lerobot_quest.data.writer import Frame, episode_frames, write_dataset
 
 PUSHT_FPS = 10
@@ -75,9 +75,13 @@ def _open_store(path: Path):
 
 def _array(store, key: str, source: Path):
     group, name = key.split("/")
-    if group not in store or name not in store[group]:
+    try:
+        array = store[group][name] if group in store and name in store[group] else None
+    except Exception as error:  # unreadable .zarray / .zgroup metadata
+        raise ConvertInputError(f"{source}: cannot open zarr array {key!r} ({type(error).__name__}: {error})") from error
+    if array is None:
         raise ConvertInputError(f"{source}: missing zarr array {key!r}")
-    return store[group][name]
+    return array
 
 
 def scan_pusht(cfg: PushTConvertConfig) -> tuple[dict, np.ndarray]:
@@ -95,7 +99,8 @@ def scan_pusht(cfg: PushTConvertConfig) -> tuple[dict, np.ndarray]:
     steps = arrays["action"].shape[0]
     for key, array in arrays.items():
         check_length(array, steps, f"data/{key}", source, "data/action")
-    ends = np.asarray(_array(store, "meta/episode_ends", source)[:]).astype(np.int64).reshape(-1)
+    ends = read_array(_array(store, "meta/episode_ends", source), "meta/episode_ends", source).astype(np.int64)
+    ends = ends.reshape(-1)
     if ends.size == 0 or (np.diff(ends, prepend=0) <= 0).any():
         raise ConvertInputError(f"{source}: 'meta/episode_ends' must be a non-empty increasing list of positive "
                                 f"indices, got {ends[:10].tolist()}{'...' if ends.size > 10 else ''}")
@@ -117,13 +122,14 @@ def pusht_episodes(arrays: dict, ends: np.ndarray, cfg: PushTConvertConfig) -> I
     source = Path(cfg.input)
     for start, end in tqdm(zip(np.concatenate([[0], ends[:-1]]), ends), total=len(ends), desc="pusht episodes",
                            unit="ep"):
-        state = np.asarray(arrays["state"][start:end], dtype=np.float64)
-        action = np.asarray(arrays["action"][start:end], dtype=np.float32)
+        state = read_array(arrays["state"], "data/state", source, slice(start, end)).astype(np.float64)
+        action = read_array(arrays["action"], "data/action", source, slice(start, end)).astype(np.float32)
         check_finite(state, "data/state", source)
         check_finite(action, "data/action", source)
         columns = {"observation.state": state[:, :2].astype(np.float32), "action": action}
         if cfg.obs_type == "pixels_agent_pos":
-            columns["observation.image"] = _uint8_images(np.asarray(arrays["img"][start:end]), source)
+            images = read_array(arrays["img"], "data/img", source, slice(start, end))
+            columns["observation.image"] = _uint8_images(images, source)
         else:
             columns["observation.environment_state"] = tee_keypoints(state[:, 2:5]).astype(np.float32)
         yield episode_frames(columns, cfg.task)
