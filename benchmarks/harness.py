@@ -60,14 +60,19 @@ def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, b
                        statistics.median(updates) if updates else None)
 
 
-def evaluate(policy_dir: Path, env_cfg, n_episodes: int, batch_size: int, seed: int) -> dict:
-    """LeRobot's evaluation of a saved policy (as `lerobot-eval`, minus its 10 rendered videos)."""
+def evaluate(policy_dir: Path, env_cfg, n_episodes: int, batch_size: int, seed: int,
+             episode_data: bool = False) -> dict:
+    """LeRobot's evaluation of a saved policy (as `lerobot-eval`, minus its 10 rendered videos).
+
+    Returns `eval_policy_all`'s metrics; with `episode_data` (single-task envs only) `eval_policy`'s, whose
+    "episodes" entry holds every step's observations.
+    """
     import lerobot_policy_quest  # noqa: F401  (registers quest, quest_vqbet and the envs, as LeRobot's plugin scan does)
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.envs.factory import make_env, make_env_pre_post_processors
     from lerobot.envs.utils import close_envs
     from lerobot.policies.factory import make_policy, make_pre_post_processors
-    from lerobot.scripts.lerobot_eval import eval_policy_all
+    from lerobot.scripts.lerobot_eval import eval_policy, eval_policy_all
     from lerobot.utils.random_utils import set_seed
 
     set_seed(seed)
@@ -81,11 +86,16 @@ def evaluate(policy_dir: Path, env_cfg, n_episodes: int, batch_size: int, seed: 
         policy_cfg=policy_cfg, pretrained_path=policy_dir,
         preprocessor_overrides={"device_processor": {"device": "cpu"}})
     env_preprocessor, env_postprocessor = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=policy_cfg)
+    processors = dict(env_preprocessor=env_preprocessor, env_postprocessor=env_postprocessor,
+                      preprocessor=preprocessor, postprocessor=postprocessor)
     try:
         with torch.no_grad():
-            return eval_policy_all(envs=envs, policy=policy, env_preprocessor=env_preprocessor,
-                                   env_postprocessor=env_postprocessor, preprocessor=preprocessor,
-                                   postprocessor=postprocessor, n_episodes=n_episodes, start_seed=seed)
+            if not episode_data:
+                return eval_policy_all(envs=envs, policy=policy, n_episodes=n_episodes, start_seed=seed,
+                                       **processors)
+            (vec_env,) = [env for group in envs.values() for env in group.values()]
+            return eval_policy(vec_env, policy, n_episodes=n_episodes, return_episode_data=True, start_seed=seed,
+                               **processors)
     finally:
         close_envs(envs)
 

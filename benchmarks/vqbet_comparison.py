@@ -78,8 +78,8 @@ def record(mode: Mode, work: Path):
 
 def action_chunks(dataset, chunk: int) -> torch.Tensor:
     """Every window of `chunk` consecutive raw actions inside one episode, (N, chunk, A)."""
-    actions = torch.as_tensor(dataset.hf_dataset.with_format("numpy")["action"])
-    episodes = torch.as_tensor(dataset.hf_dataset.with_format("numpy")["episode_index"])
+    columns = dataset.hf_dataset.with_format("torch")[:]
+    actions, episodes = columns["action"], columns["episode_index"]
     starts = [i for i in range(len(actions) - chunk + 1) if episodes[i] == episodes[i + chunk - 1]]
     return torch.stack([actions[i: i + chunk] for i in starts])
 

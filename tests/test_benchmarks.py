@@ -45,3 +45,22 @@ def test_vqbet_comparison_smoke(tmp_path):
     assert set(results) == {"quest_vqbet", "vqbet"}
     for result in results.values():
         assert 0 < result["codebook_usage"]["layer 1"] <= 1 and result["latency"]["calls"] > 0
+
+
+def test_multimodal_benchmark_smoke(tmp_path):
+    out = _run("multimodal.py", tmp_path, "--peers", "quest_vqbet", "--demos", "3", "--steps", "2",
+               "--tokenizer-steps", "1", "--batch-size", "4", "--episodes", "2", "--episode-length", "5")
+    assert out["demonstrations"]["p"] == [1.0, 1.0, 1.0, 1.0]  # the expert's kept episodes reach every corner
+    assert out["results"]["quest_vqbet"]["metrics"]["episodes"] == 2
+
+
+def test_goal_orders_read_off_the_reached_flags():
+    sys.path.insert(0, str(BENCHMARKS))
+    import torch
+    from multimodal import goal_orders
+
+    flags = torch.tensor([[0, 0, 0, 0], [0, 1, 0, 0], [0, 1, 0, 1], [1, 1, 0, 1],  # episode 0: 1, 3, 0, then 2
+                          [0, 0, 0, 0], [0, 0, 1, 0]], dtype=torch.float32)      # episode 1: 2 only
+    episodes = torch.tensor([0, 0, 0, 0, 1, 1])
+    assert goal_orders(flags, episodes, [4, 1]) == [[1, 3, 0, 2], [2]]
+    assert goal_orders(flags, episodes, [3, 1]) == [[1, 3, 0], [2]]
