@@ -52,6 +52,8 @@ ANT_REACH_RADIUS = 1.5
 ANT_START_RANGE = (7.0, 9.0)  # start xy uniform in [7, 9]^2, the arena's centre
 ANT_EPISODE_LENGTH = 1200
 ANT_TIMESTEP, ANT_FRAME_SKIP, ANT_TORQUE_LIMIT = 0.02, 5, 30.0
+ANT_SOLIMP = (0.8, 0.8, 0.01)  # the authors' default geom solimp (gymnasium's ant.xml keeps MuJoCo's 0.9 0.95 0.001)
+ANT_WALL_FRICTION = (2.0, 0.1, 0.002)
 # The authors' arena: the ring of 8x8 wall blocks around the open 3x3-block square [-4, 20]^2.
 ANT_WALL_CENTRES = [(x, y) for x in (-8, 0, 8, 16, 24) for y in (-8, 0, 8, 16, 24) if x in (-8, 24) or y in (-8, 24)]
 OBS_TYPES = ("state", "pixels_state")
@@ -103,13 +105,16 @@ class MultimodalAntEnv(AntEnv):
         self.observation_space = spaces.Dict(spaces_dict)
 
     def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
-        """Gymnasium's ant.xml with the authors' physics (timestep 0.02, direct +-30 torques), walls and goals."""
+        """Gymnasium's ant.xml with the authors' physics (timestep 0.02, direct +-30 torques, softer contacts),
+        walls and goal markers."""
         spec = mujoco.MjSpec.from_file(self.fullpath)
         spec.option.timestep = ANT_TIMESTEP
         for actuator in spec.actuators:
             actuator.gear[0] = 1.0
             actuator.ctrlrange = [-ANT_TORQUE_LIMIT, ANT_TORQUE_LIMIT]
-        add_walls(spec, [((x, y, 0.0), (4.0, 4.0, 4.0)) for x, y in ANT_WALL_CENTRES])
+        add_walls(spec, [((x, y, 0.0), (4.0, 4.0, 4.0)) for x, y in ANT_WALL_CENTRES], friction=ANT_WALL_FRICTION)
+        for geom in spec.geoms:  # the authors' default contact softness, on every geom (floor and walls included)
+            geom.solimp[:3] = ANT_SOLIMP
         add_goal_markers(spec, ANT_GOALS, ANT_REACH_RADIUS, GOAL_COLOURS)
         spec.worldbody.add_camera(name="topview", pos=[8.0, 8.0, 36.0], quat=[1, 0, 0, 0], fovy=45)
         model = spec.compile()

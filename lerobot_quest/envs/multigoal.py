@@ -98,11 +98,11 @@ def add_goal_markers(spec: mujoco.MjSpec, goals: Sequence[Sequence[float]], radi
 
 
 def add_walls(spec: mujoco.MjSpec, boxes: Sequence[tuple[Sequence[float], Sequence[float]]],
-              rgba: Sequence[float] = (0.4, 0.4, 0.4, 1.0)) -> None:
-    """Colliding box walls, each given as (centre xyz, half-sizes xyz)."""
+              friction: Sequence[float] = (1.0, 0.005, 0.0001), rgba: Sequence[float] = (0.4, 0.4, 0.4, 1.0)) -> None:
+    """Colliding box walls, each given as (centre xyz, half-sizes xyz); MuJoCo's default friction unless given."""
     for i, (pos, size) in enumerate(boxes):
         spec.worldbody.add_geom(name=f"wall_{i}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=list(pos), size=list(size),
-                                rgba=list(rgba), contype=1, conaffinity=1)
+                                friction=list(friction), rgba=list(rgba), contype=1, conaffinity=1)
 
 
 def fast_render_settings(model: mujoco.MjModel) -> None:
