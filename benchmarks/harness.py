@@ -116,6 +116,7 @@ def machine_info(**settings) -> dict[str, object]:
         "processor": platform.processor() or platform.machine(),
         "nproc": os.cpu_count(),
         "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
         "lerobot": importlib.metadata.version("lerobot"),
         **settings,
     }
@@ -144,4 +145,4 @@ def md_table(columns: list[str], rows: list[list[object]]) -> list[str]:
 
 def meta_line(meta: dict) -> str:
     return (f"{meta['date_utc']} · {meta['platform']} · processor `{meta['processor']}` · nproc {meta['nproc']} · "
-            f"torch {meta['torch']} · lerobot {meta['lerobot']}")
+            f"torch {meta['torch']} ({meta['torch_threads']} threads) · lerobot {meta['lerobot']}")
