@@ -34,9 +34,16 @@ def atomic_dataset_dir(root: Path, overwrite: bool = False) -> Iterator[Path]:
     target = staging / "dataset"  # LeRobotDataset.create wants a path that does not exist yet
     try:
         yield target
+        # Swap by renames: the old dataset is only deleted (with the staging folder) once the new one is in place.
+        previous = staging / "previous"
         if root.exists():
-            shutil.rmtree(root)
-        target.rename(root)
+            root.rename(previous)
+        try:
+            target.rename(root)
+        except BaseException:
+            if previous.exists():
+                previous.rename(root)
+            raise
     finally:
         shutil.rmtree(staging, ignore_errors=True)
 

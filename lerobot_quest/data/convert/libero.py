@@ -44,7 +44,6 @@ class LiberoConvertConfig(ConvertConfig):
 class _Demo:
     source: Path
     key: str
-    length: int
     task: str
 
 
@@ -125,7 +124,7 @@ def scan_libero(files: list[Path]) -> tuple[list[_Demo], tuple[int, int, int]]:
                     check_length(values, actions.shape[0], name, source, f"data/{key}/actions")
                 if actions.shape[0] == 0:
                     raise ConvertInputError(f"{source}: 'data/{key}/actions' is empty")
-                demos.append(_Demo(source, key, actions.shape[0], task))
+                demos.append(_Demo(source, key, task))
     return demos, image_shape
 
 
@@ -134,7 +133,7 @@ def libero_episodes(demos: list[_Demo]) -> Iterator[list[Frame]]:
     for source in dict.fromkeys(demo.source for demo in demos):
         with open_hdf5(source, "LIBERO demonstration file") as handle:
             flip = _image_flip(handle["data"])
-            for demo in (demo for demo in demos if demo.source == source):
+            for demo in (d for d in demos if d.source == source):
                 group, prefix = handle["data"][demo.key], f"data/{demo.key}"
                 actions = read_array(group["actions"], f"{prefix}/actions", source).astype(np.float32)
                 state = np.concatenate([read_array(group["obs"][part], f"{prefix}/obs/{part}", source)
