@@ -26,12 +26,12 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.mujoco.ant_v5 import AntEnv
-from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.configs.types import PolicyFeature
 from lerobot.envs.configs import EnvConfig
-from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE
 
-from lerobot_quest.envs.multigoal import (GOAL_COLOURS, GoalProgress, add_goal_markers, add_walls,
-                                          fast_render_settings, make_vector_env, points_within)
+from lerobot_quest.envs.multigoal import (FEATURES_MAP, GOAL_COLOURS, GoalProgress, add_goal_markers, add_walls,
+                                          check_obs_type, env_policy_features, fast_render_settings, image_feature,
+                                          make_vector_env, points_within)
 
 ANT_FPS = 10
 ANT_GOALS = ((0.0, 0.0), (16.0, 0.0), (0.0, 16.0), (16.0, 16.0))
@@ -56,21 +56,18 @@ ANT_SOLIMP = (0.8, 0.8, 0.01)  # the authors' default geom solimp (gymnasium's a
 ANT_WALL_FRICTION = (2.0, 0.1, 0.002)
 # The authors' arena: the ring of 8x8 wall blocks around the open 3x3-block square [-4, 20]^2.
 ANT_WALL_CENTRES = [(x, y) for x in (-8, 0, 8, 16, 24) for y in (-8, 0, 8, 16, 24) if x in (-8, 24) or y in (-8, 24)]
-OBS_TYPES = ("state", "pixels_state")
 
 
 def ant_features(obs_type: str = "state", image_size: int = 64) -> dict:
     """LeRobotDataset features of a multimodal-Ant dataset (`obs_type` "state" or "pixels_state")."""
-    if obs_type not in OBS_TYPES:
-        raise ValueError(f"obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
+    check_obs_type(obs_type)
     features = {
         "observation.state": {"dtype": "float32", "shape": (ANT_STATE_DIM,), "names": ANT_STATE_NAMES},
         "observation.environment_state": {"dtype": "float32", "shape": (len(ANT_GOALS),), "names": ANT_GOAL_NAMES},
         "action": {"dtype": "float32", "shape": (ANT_ACTION_DIM,), "names": ANT_ACTUATORS},
     }
     if obs_type == "pixels_state":
-        features["observation.image"] = {"dtype": "image", "shape": (image_size, image_size, 3),
-                                         "names": ["height", "width", "channel"]}
+        features["observation.image"] = image_feature(image_size)
     return features
 
 
@@ -84,8 +81,7 @@ class MultimodalAntEnv(AntEnv):
     metadata = {"render_modes": ["rgb_array"], "render_fps": ANT_FPS}
 
     def __init__(self, obs_type: str = "state", episode_length: int = ANT_EPISODE_LENGTH, image_size: int = 64):
-        if obs_type not in OBS_TYPES:
-            raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
+        check_obs_type(obs_type)
         super().__init__(frame_skip=ANT_FRAME_SKIP, terminate_when_unhealthy=False,
                          exclude_current_positions_from_observation=False, include_cfrc_ext_in_observation=False,
                          render_mode="rgb_array", width=image_size, height=image_size, camera_name="topview")
@@ -170,21 +166,11 @@ class AntMultimodalEnvConfig(EnvConfig):
     # Size of the rendered frames (eval videos, and the camera with obs_type: pixels_state).
     image_size: int = 64
     features: dict[str, PolicyFeature] = field(default_factory=dict)
-    features_map: dict[str, str] = field(default_factory=lambda: {
-        "action": ACTION, "agent_pos": OBS_STATE, "environment_state": OBS_ENV_STATE, "pixels": OBS_IMAGE,
-    })
+    features_map: dict[str, str] = field(default_factory=lambda: dict(FEATURES_MAP))
 
     def __post_init__(self) -> None:
-        if self.obs_type not in OBS_TYPES:
-            raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {self.obs_type!r}")
-        self.features = {
-            "action": PolicyFeature(type=FeatureType.ACTION, shape=(ANT_ACTION_DIM,)),
-            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(ANT_STATE_DIM,)),
-            "environment_state": PolicyFeature(type=FeatureType.ENV, shape=(len(ANT_GOALS),)),
-        }
-        if self.obs_type == "pixels_state":
-            self.features["pixels"] = PolicyFeature(type=FeatureType.VISUAL,
-                                                    shape=(self.image_size, self.image_size, 3))
+        self.features = env_policy_features(ANT_ACTION_DIM, ANT_STATE_DIM, len(ANT_GOALS), self.obs_type,
+                                            self.image_size)
 
     @property
     def gym_kwargs(self) -> dict:

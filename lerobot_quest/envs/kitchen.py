@@ -24,13 +24,13 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.configs.types import PolicyFeature
 from lerobot.envs.configs import EnvConfig
-from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
 
-from lerobot_quest.envs.multigoal import GoalProgress, fast_render_settings, import_gymnasium_robotics, make_vector_env
+from lerobot_quest.envs.multigoal import (FEATURES_MAP, GoalProgress, check_obs_type, env_policy_features,
+                                          fast_render_settings, image_feature, import_gymnasium_robotics,
+                                          make_vector_env)
 
-OBS_TYPES = ("state", "pixels_state")
 KITCHEN_FPS = 12
 KITCHEN_ROBOT_NAMES = [f"panda0_joint{i}" for i in range(1, 8)] + ["r_gripper_finger_joint", "l_gripper_finger_joint"]
 KITCHEN_OBJECT_NAMES = [
@@ -49,6 +49,7 @@ KITCHEN_OBS59_OBJECT_QPOS = slice(18, 39)
 KITCHEN_TASKS = ("microwave", "kettle", "light switch", "slide cabinet", "hinge cabinet", "top burner",
                  "bottom burner")
 KITCHEN_DEFAULT_IMAGE_SIZE = 112  # VQ-BeT's image-kitchen resolution
+DEFAULT_EPISODE_LENGTH = 280  # FrankaKitchen-v1's and VQ-BeT's limit
 
 
 def kitchen_task_description(tasks: Sequence[str] = KITCHEN_TASKS) -> str:
@@ -58,17 +59,14 @@ def kitchen_task_description(tasks: Sequence[str] = KITCHEN_TASKS) -> str:
 
 def kitchen_features(obs_type: str = "state", image_size: int = KITCHEN_DEFAULT_IMAGE_SIZE) -> dict:
     """LeRobotDataset features of a kitchen dataset (`obs_type` "state" or "pixels_state")."""
-    if obs_type not in OBS_TYPES:
-        raise ValueError(f"obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
+    check_obs_type(obs_type)
     features = {
         "observation.state": {"dtype": "float32", "shape": (KITCHEN_STATE_DIM,), "names": KITCHEN_STATE_NAMES},
         "action": {"dtype": "float32", "shape": (KITCHEN_ACTION_DIM,), "names": KITCHEN_ROBOT_NAMES},
     }
     if obs_type == "pixels_state":
-        features["observation.image"] = {"dtype": "image", "shape": (image_size, image_size, 3),
-                                         "names": ["height", "width", "channel"]}
+        features["observation.image"] = image_feature(image_size)
     return features
-DEFAULT_EPISODE_LENGTH = 280  # FrankaKitchen-v1's and VQ-BeT's limit
 
 
 class KitchenStateEnv(gym.Env):
@@ -79,8 +77,7 @@ class KitchenStateEnv(gym.Env):
     def __init__(self, tasks: Sequence[str] = KITCHEN_TASKS, obs_type: str = "state",
                  episode_length: int = DEFAULT_EPISODE_LENGTH, image_size: int = KITCHEN_DEFAULT_IMAGE_SIZE):
         super().__init__()
-        if obs_type not in OBS_TYPES:
-            raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
+        check_obs_type(obs_type)
         self.tasks = check_tasks(tasks)
         self.obs_type = obs_type
         self.task_description = kitchen_task_description(self.tasks)
@@ -159,21 +156,11 @@ class KitchenEnvConfig(EnvConfig):
     # Size of the rendered frames (eval videos, and the camera with obs_type: pixels_state).
     image_size: int = KITCHEN_DEFAULT_IMAGE_SIZE
     features: dict[str, PolicyFeature] = field(default_factory=dict)
-    features_map: dict[str, str] = field(default_factory=lambda: {
-        "action": ACTION, "agent_pos": OBS_STATE, "pixels": OBS_IMAGE,
-    })
+    features_map: dict[str, str] = field(default_factory=lambda: dict(FEATURES_MAP))
 
     def __post_init__(self) -> None:
-        if self.obs_type not in OBS_TYPES:
-            raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {self.obs_type!r}")
         check_tasks(self.tasks)
-        self.features = {
-            "action": PolicyFeature(type=FeatureType.ACTION, shape=(KITCHEN_ACTION_DIM,)),
-            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(KITCHEN_STATE_DIM,)),
-        }
-        if self.obs_type == "pixels_state":
-            self.features["pixels"] = PolicyFeature(type=FeatureType.VISUAL,
-                                                    shape=(self.image_size, self.image_size, 3))
+        self.features = env_policy_features(KITCHEN_ACTION_DIM, KITCHEN_STATE_DIM, 0, self.obs_type, self.image_size)
 
     @property
     def gym_kwargs(self) -> dict:

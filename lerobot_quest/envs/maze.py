@@ -24,20 +24,18 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
-from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.configs.types import PolicyFeature
 from lerobot.envs.configs import EnvConfig
-from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE
 
-from lerobot_quest.envs.multigoal import (GOAL_COLOURS, GoalProgress, add_goal_markers, add_walls,
-                                          fast_render_settings, import_gymnasium_robotics, make_vector_env,
-                                          points_within)
+from lerobot_quest.envs.multigoal import (FEATURES_MAP, GOAL_COLOURS, GoalProgress, add_goal_markers, add_walls,
+                                          check_obs_type, env_policy_features, fast_render_settings, image_feature,
+                                          import_gymnasium_robotics, make_vector_env, points_within)
 
 MAZE_FRAME_SKIP = 10
 MAZE_FPS = 10
 MAZE_GOALS = ((-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0))
 MAZE_GOAL_NAMES = [f"goal_{i}_reached" for i in range(len(MAZE_GOALS))]
 MAZE_STATE_DIM, MAZE_ACTION_DIM = 4, 2
-OBS_TYPES = ("state", "pixels_state")
 # The task string the env reports (and the expert's datasets store).
 MAZE_TASK_DESCRIPTION = "reach all four corners of the maze"
 MAZE_REACH_RADIUS = 0.25
@@ -49,16 +47,14 @@ DEFAULT_EPISODE_LENGTH = 100
 
 def maze_features(obs_type: str = "state", image_size: int = 64) -> dict:
     """LeRobotDataset features of a maze dataset (`obs_type` "state" or "pixels_state")."""
-    if obs_type not in OBS_TYPES:
-        raise ValueError(f"obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
+    check_obs_type(obs_type)
     features = {
         "observation.state": {"dtype": "float32", "shape": (MAZE_STATE_DIM,), "names": ["x", "y", "vx", "vy"]},
         "observation.environment_state": {"dtype": "float32", "shape": (len(MAZE_GOALS),), "names": MAZE_GOAL_NAMES},
         "action": {"dtype": "float32", "shape": (MAZE_ACTION_DIM,), "names": ["fx", "fy"]},
     }
     if obs_type == "pixels_state":
-        features["observation.image"] = {"dtype": "image", "shape": (image_size, image_size, 3),
-                                         "names": ["height", "width", "channel"]}
+        features["observation.image"] = image_feature(image_size)
     return features
 
 
@@ -107,8 +103,7 @@ class FourGoalMazeEnv(gym.Env):
 
     def __init__(self, obs_type: str = "state", episode_length: int = DEFAULT_EPISODE_LENGTH, image_size: int = 64):
         super().__init__()
-        if obs_type not in OBS_TYPES:
-            raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
+        check_obs_type(obs_type)
         self.obs_type = obs_type
         self.task_description = MAZE_TASK_DESCRIPTION
         self._max_episode_steps = episode_length
@@ -177,21 +172,11 @@ class MazeEnvConfig(EnvConfig):
     # Size of the rendered frames (eval videos, and the camera with obs_type: pixels_state).
     image_size: int = 64
     features: dict[str, PolicyFeature] = field(default_factory=dict)
-    features_map: dict[str, str] = field(default_factory=lambda: {
-        "action": ACTION, "agent_pos": OBS_STATE, "environment_state": OBS_ENV_STATE, "pixels": OBS_IMAGE,
-    })
+    features_map: dict[str, str] = field(default_factory=lambda: dict(FEATURES_MAP))
 
     def __post_init__(self) -> None:
-        if self.obs_type not in OBS_TYPES:
-            raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {self.obs_type!r}")
-        self.features = {
-            "action": PolicyFeature(type=FeatureType.ACTION, shape=(MAZE_ACTION_DIM,)),
-            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(MAZE_STATE_DIM,)),
-            "environment_state": PolicyFeature(type=FeatureType.ENV, shape=(len(MAZE_GOALS),)),
-        }
-        if self.obs_type == "pixels_state":
-            self.features["pixels"] = PolicyFeature(type=FeatureType.VISUAL,
-                                                    shape=(self.image_size, self.image_size, 3))
+        self.features = env_policy_features(MAZE_ACTION_DIM, MAZE_STATE_DIM, len(MAZE_GOALS), self.obs_type,
+                                            self.image_size)
 
     @property
     def gym_kwargs(self) -> dict:

@@ -17,7 +17,13 @@ from types import ModuleType
 import gymnasium as gym
 import mujoco
 import numpy as np
+from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE
 
+# "state": proprioception and goal flags only; "pixels_state": also a camera image (`observation.image`).
+OBS_TYPES = ("state", "pixels_state")
+# How LeRobot maps these envs' observation keys to policy features (`EnvConfig.features_map`).
+FEATURES_MAP = {"action": ACTION, "agent_pos": OBS_STATE, "environment_state": OBS_ENV_STATE, "pixels": OBS_IMAGE}
 # Marker colours of goals 0..3 in rendered frames (red, green, blue, yellow).
 GOAL_COLOURS = ((1.0, 0.2, 0.2, 0.6), (0.2, 0.8, 0.2, 0.6), (0.2, 0.4, 1.0, 0.6), (0.9, 0.8, 0.1, 0.6))
 
@@ -125,3 +131,28 @@ def import_gymnasium_robotics(env_type: str) -> ModuleType:
         raise ImportError(f"env.type={env_type} needs gymnasium-robotics: "
                           "pip install 'lerobot_policy_quest[kitchen]'") from err
     return gymnasium_robotics
+
+
+def check_obs_type(obs_type: str) -> str:
+    if obs_type not in OBS_TYPES:
+        raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
+    return obs_type
+
+
+def image_feature(image_size: int) -> dict:
+    """The LeRobotDataset feature of a square RGB camera (`observation.image`)."""
+    return {"dtype": "image", "shape": (image_size, image_size, 3), "names": ["height", "width", "channel"]}
+
+
+def env_policy_features(action_dim: int, state_dim: int, n_goals: int, obs_type: str,
+                        image_size: int) -> dict[str, PolicyFeature]:
+    """`EnvConfig.features` of these envs: action, agent_pos, the goal flags (if `n_goals`) and the camera."""
+    features = {
+        "action": PolicyFeature(type=FeatureType.ACTION, shape=(action_dim,)),
+        "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(state_dim,)),
+    }
+    if n_goals:
+        features["environment_state"] = PolicyFeature(type=FeatureType.ENV, shape=(n_goals,))
+    if check_obs_type(obs_type) == "pixels_state":
+        features["pixels"] = PolicyFeature(type=FeatureType.VISUAL, shape=(image_size, image_size, 3))
+    return features
