@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +24,14 @@ class ConvertConfig:
     repo_id: str = "local/converted"
     # Replace an existing dataset at `root` (only once the new one is complete).
     overwrite: bool = False
+
+
+def optional_import(module: str, extra: str):
+    """Import a reader that only some formats need, saying which extra installs it."""
+    try:
+        return importlib.import_module(module)
+    except ImportError as error:
+        raise ImportError(f"this format needs {module!r}: pip install 'lerobot_policy_quest[{extra}]'") from error
 
 
 def require_file(path: Path, what: str) -> Path:
@@ -104,8 +113,7 @@ def mask_lengths(mask: np.ndarray, key: str, source: Path) -> np.ndarray:
 
 def open_hdf5(path: Path, what: str):
     """Open an HDF5 file read-only; a truncated or non-HDF5 file is reported as such."""
-    import h5py
-
+    h5py = optional_import("h5py", "convert")
     require_file(path, what)
     try:
         return h5py.File(path, "r")
@@ -115,8 +123,7 @@ def open_hdf5(path: Path, what: str):
 
 def hdf5_item(group, key: str, source: Path, kind: str = "dataset"):
     """`group[key]`, which must exist and be a dataset (or a group); errors give the full HDF5 path."""
-    import h5py
-
+    h5py = optional_import("h5py", "convert")
     name = f"{group.name.rstrip('/')}/{key}".lstrip("/")
     if key not in group:
         raise ConvertInputError(f"{source}: missing {kind} {name!r}")

@@ -19,7 +19,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_quest.data.convert.inputs import (ConvertConfig, ConvertInputError, check_finite, check_length,
-                                               check_shape, read_array)
+                                               check_shape, optional_import, read_array)
 from lerobot_quest.data.writer import Frame, episode_frames, write_dataset
 
 PUSHT_FPS = 10
@@ -51,11 +51,10 @@ def pusht_features(obs_type: str, image_shape: tuple[int, int, int] | None) -> d
 
 def tee_keypoints(block_pose: np.ndarray) -> np.ndarray:
     """(N, 3) block poses [x, y, angle] -> (N, 16) keypoints exactly as gym-pusht's `get_keypoints` returns them."""
-    import pymunk
-    from gym_pusht.envs.pusht import PushTEnv
-
-    _, shapes = PushTEnv.add_tee(pymunk.Space(), (0, 0), 0)
-    local = PushTEnv.get_keypoints(shapes)  # (8, 2): the T's vertices in the block frame
+    pymunk = optional_import("pymunk", "pusht")
+    env_class = optional_import("gym_pusht.envs.pusht", "pusht").PushTEnv
+    _, shapes = env_class.add_tee(pymunk.Space(), (0, 0), 0)
+    local = env_class.get_keypoints(shapes)  # (8, 2): the T's vertices in the block frame
     cos, sin = np.cos(block_pose[:, 2])[:, None], np.sin(block_pose[:, 2])[:, None]
     x = local[None, :, 0] * cos - local[None, :, 1] * sin + block_pose[:, 0:1]
     y = local[None, :, 0] * sin + local[None, :, 1] * cos + block_pose[:, 1:2]
@@ -63,8 +62,7 @@ def tee_keypoints(block_pose: np.ndarray) -> np.ndarray:
 
 
 def _open_store(path: Path):
-    import zarr
-
+    zarr = optional_import("zarr", "convert")
     if not path.is_dir():
         raise ConvertInputError(f"PushT zarr store not found (expected a folder): {path}")
     try:
