@@ -37,7 +37,8 @@ def kitchen_states(length: int, tasks: list[tuple[str, int]], rng) -> np.ndarray
 
 
 KITCHEN_TASKS = [[("microwave", 3), ("kettle", 7)], [("light switch", 2)], []]
-KITCHEN_TASK_STRINGS = ["microwave, kettle", "light switch", "no task completed"]
+KITCHEN_TASK_STRINGS = ["microwave, kettle", "light switch", "no task completed"]  # with --task_from_completions
+KITCHEN_ENV_TASK = "microwave, kettle, light switch, slide cabinet, hinge cabinet, top burner, bottom burner"
 
 
 # --- the released layouts, in small -----------------------------------------------------------------------------
@@ -157,7 +158,7 @@ EXPECTED = {  # feature -> shape, fps, task strings per episode
     "vqbet-kitchen": ({"observation.state": (30,), "action": (9,)}, 12, KITCHEN_TASK_STRINGS),
     "vqbet-ant": ({"observation.state": (29,), "observation.environment_state": (4,), "action": (8,)}, 10,
                   ["reach all four corners of the arena"] * 3),
-    "minari-kitchen": ({"observation.state": (30,), "action": (9,)}, 12, KITCHEN_TASK_STRINGS),
+    "minari-kitchen": ({"observation.state": (30,), "action": (9,)}, 12, [KITCHEN_ENV_TASK] * 3),
 }
 
 
@@ -174,7 +175,7 @@ def converted(tmp_path_factory) -> dict[str, tuple[Path, Path]]:
     for fmt, write in SOURCES.items():
         source = write(tmp)
         root = tmp / "datasets" / fmt.replace("-", "_")
-        convert(fmt, source, root)
+        convert(fmt, source, root, **({"task_from_completions": True} if fmt == "vqbet-kitchen" else {}))
         out[fmt] = (source, root)
     return out
 
@@ -255,14 +256,20 @@ def test_pusht_environment_state_variant(tmp_path):
 
 
 def test_episode_major_relay_kitchen(tmp_path):
-    """`--time_major=false` reads a copy saved (N, T, ...); the default reading of it is refused, not misread."""
+    """`--time_major=false` reads a copy saved (N, T, ...); the default reading of it is refused, not misread.
+    The default task string is the kitchen env's (what lerobot-eval --env.type=kitchen reports)."""
+    from lerobot_quest.envs.kitchen import KitchenStateEnv
+
     folder = write_relay_kitchen(tmp_path / "relay")
     for name in ("observations_seq", "actions_seq", "existence_mask"):
         np.save(folder / f"{name}.npy", np.swapaxes(np.load(folder / f"{name}.npy"), 0, 1))
     with pytest.raises(ConvertInputError, match="existence_mask.*not a prefix of ones"):
         convert("vqbet-kitchen", folder, tmp_path / "wrong")
     dataset = convert("vqbet-kitchen", folder, tmp_path / "out", time_major=False)
-    assert list(dataset.meta.episodes["length"]) == LENGTHS and episode_tasks(dataset) == KITCHEN_TASK_STRINGS
+    assert list(dataset.meta.episodes["length"]) == LENGTHS
+    env = KitchenStateEnv()
+    assert episode_tasks(dataset) == [env.task_description] * 3 == [KITCHEN_ENV_TASK] * 3
+    env.close()
 
 
 def test_lerobot_train_iterates_converted_libero(converted, tmp_path):

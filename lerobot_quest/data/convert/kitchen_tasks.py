@@ -22,8 +22,8 @@ def completed_tasks(state: np.ndarray) -> list[str]:
     return sorted(first_step, key=first_step.get)
 
 
-def kitchen_task(state: np.ndarray, fixed: str | None) -> str:
-    """`fixed` if given, else the completed tasks in order ("microwave, kettle, light switch, slide cabinet")."""
-    if fixed is not None:
+def kitchen_task(state: np.ndarray, fixed: str, from_completions: bool) -> str:
+    """The completed tasks in order ("microwave, kettle, light switch") if `from_completions`, else `fixed`."""
+    if not from_completions:
         return fixed
     return ", ".join(completed_tasks(state)) or "no task completed"

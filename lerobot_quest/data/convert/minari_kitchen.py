@@ -4,8 +4,8 @@ Minari's HDF5 layout: one group `episode_<id>` per episode with `observations/` 
 `observation` (T+1, 59), `achieved_goal/<task>`, `desired_goal/<task>`), `actions` (T, 9), `rewards`,
 `terminations`, `truncations` and `infos/`. Observations include the final one, so step t pairs observation t
 with action t and the last observation is dropped. `observation.state` = observation[:9] + observation[18:39]
-(robot and object qpos, see `lerobot_quest.envs.kitchen`); the task string is the completed tasks in order,
-recomputed from the object state like the relay-kitchen converter (or `--task`).
+(robot and object qpos, see `lerobot_quest.envs.kitchen`). Task strings as in the relay-kitchen converter: the
+`kitchen` env's default task description, or (`--task_from_completions=true`) each demo's completed tasks in order.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from lerobot_quest.data.convert.inputs import (ConvertConfig, ConvertInputError,
 from lerobot_quest.data.convert.kitchen_tasks import kitchen_task
 from lerobot_quest.data.writer import Frame, episode_frames, write_dataset
 from lerobot_quest.envs.kitchen import (KITCHEN_ACTION_DIM, KITCHEN_FPS, KITCHEN_OBS59_OBJECT_QPOS,
-                                        KITCHEN_OBS59_ROBOT_QPOS, kitchen_features)
+                                        KITCHEN_OBS59_ROBOT_QPOS, KITCHEN_TASKS, kitchen_features)
 
 KITCHEN_OBS_DIM = 59
 
@@ -32,8 +32,12 @@ KITCHEN_OBS_DIM = 59
 class MinariKitchenConvertConfig(ConvertConfig):
     # A Minari dataset folder (holding `data/main_data.hdf5`) or the HDF5 file itself.
     input: Path = Path("data/minari/kitchen-mixed-v2")
-    # One task string for every episode; default: the tasks each demo completes, in order.
-    task: str | None = None
+    # Task string of every episode; the default is the `kitchen` env's with its default (all seven) tasks, so
+    # `lerobot-eval --env.type=kitchen` finds the task a learned task embedding was trained on.
+    task: str = ", ".join(KITCHEN_TASKS)
+    # Instead write each demo's completed tasks, in the order it completed them (for order- or goal-conditioned
+    # training; evaluate with `--env.tasks` set to one of those orders).
+    task_from_completions: bool = False
 
 
 def _data_file(path: Path) -> Path:
@@ -69,7 +73,8 @@ def minari_kitchen_episodes(source: Path, keys: list[str], cfg: MinariKitchenCon
             action = read_array(handle[key]["actions"], f"{key}/actions", source).astype(np.float32)
             check_finite(state, f"{key}/observations/observation", source)
             check_finite(action, f"{key}/actions", source)
-            yield episode_frames({"observation.state": state, "action": action}, kitchen_task(state, cfg.task))
+            task = kitchen_task(state, cfg.task, cfg.task_from_completions)
+            yield episode_frames({"observation.state": state, "action": action}, task)
 
 
 def convert_minari_kitchen(cfg: MinariKitchenConvertConfig):

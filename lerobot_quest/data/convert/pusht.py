@@ -76,7 +76,8 @@ def _array(store, key: str, source: Path):
     try:
         array = store[group][name] if group in store and name in store[group] else None
     except Exception as error:  # unreadable .zarray / .zgroup metadata
-        raise ConvertInputError(f"{source}: cannot open zarr array {key!r} ({type(error).__name__}: {error})") from error
+        raise ConvertInputError(f"{source}: cannot open zarr array {key!r} ({type(error).__name__}: {error})") \
+            from error
     if array is None:
         raise ConvertInputError(f"{source}: missing zarr array {key!r}")
     return array
