@@ -25,4 +25,6 @@ def test_policy_preset_decodes(path: Path):
 @pytest.mark.parametrize("path", sorted((CONFIGS / "env").glob("*.yaml")), ids=lambda p: p.stem)
 def test_env_preset_decodes(path: Path):
     config = draccus.decode(EnvConfig, yaml.safe_load(path.read_text()))
-    assert config.type == "metaworld_state" and config.tasks
+    assert config.type in ("metaworld_state", "kitchen", "ant_multimodal", "maze")
+    if config.type == "metaworld_state":
+        assert config.tasks

@@ -8,7 +8,7 @@
 #   lerobot-train --policy="include configs/policy/quest_vqbet_kitchen.yaml" --dataset.repo_id=... \
 #     --batch_size=2048 --policy.tokenizer_steps=<301 x frames / 20480> --steps=<that + 1000 x frames / 2048>
 # Goal-conditioned Kitchen (the paper's 3.78 of 4 tasks): the goal is the last 10 frames of the demonstration;
-# write them into every frame as `observation.goal` of shape (10, 60) and add
+# write them into every frame as `observation.goal` of shape (10, 30) (the `kitchen` env's 30-d state) and add
 # --policy.goal_features='[observation.goal]'.
 type: quest_vqbet
 n_obs_steps: 10
