@@ -105,14 +105,20 @@ def _worker(rank: int, store: str, results: str) -> None:
         sizes = codebook.cluster_size
         outcome["expired"] = int((sizes < sizes.mean() * codebook.dead_code_threshold_ratio).sum())
         tokenizer.compute_loss(torch.rand(8, 4, 3) * 2 - 1)  # revives the expired codes
-        outcome["checked"] = check_replicas(tokenizer, "after k-means and revival")
+        outcome["checked"] = check_replicas(tokenizer, "step 3")
+
+        # A batch with no block inside an episode is refused instead of leaving the other ranks waiting.
+        try:
+            tokenizer.compute_loss(actions[:2], torch.ones(2, 4, dtype=torch.bool))
+        except ValueError as err:
+            outcome["all_padding"] = str(err)
 
         # A codebook that drifts on one rank is caught, and named, on every rank.
         with torch.no_grad():
             if rank == 1:
                 tokenizer.get_buffer(CODEBOOK)[0, 3, 1] += 1e-6
         try:
-            check_replicas(tokenizer, "after the perturbation")
+            check_replicas(tokenizer, "step 4")
         except RuntimeError as err:
             outcome["perturbed"] = str(err)
     except Exception:  # reported to the test, which fails with it
@@ -138,9 +144,10 @@ def gloo_results(tmp_path_factory) -> list[dict]:
     return results
 
 
-def test_replica_check_passes_identical_replicas_and_names_a_perturbed_codebook(gloo_results):
+def test_replica_check_passes_synchronised_codebooks_and_names_a_perturbed_one(gloo_results):
     for rank, outcome in enumerate(gloo_results):
         assert outcome["checked"] > 0 and outcome["expired"] > 0
+        assert "every action block of this batch is padding" in outcome.get("all_padding", "")
         message = outcome.get("perturbed", "")
         assert f"tensor '{CODEBOOK}' differs between rank 0 and rank(s) [1]" in message, (rank, message)
 

@@ -62,16 +62,15 @@ def check_replicas(module: nn.Module, context: str) -> int:
     layout = zlib.crc32(_layout(module, names).encode())
     digests = torch.stack([torch.tensor(layout, dtype=torch.long, device=device)]
                           + [tensor_digest(t).to(device) for _, t in tensors])
-    everyone = [torch.empty_like(digests) for _ in range(n_ranks)]
+    everyone = [digests]
     if n_ranks > 1:
         sizes = [torch.empty(1, dtype=torch.long, device=device) for _ in range(n_ranks)]
         dist.all_gather(sizes, torch.tensor([digests.numel()], device=device))
         if len({int(s) for s in sizes}) > 1:
             raise RuntimeError(f"replica check at {context}: the processes hold different numbers of tensors "
                                f"({[int(s) - 1 for s in sizes]} by rank)")
+        everyone = [torch.empty_like(digests) for _ in range(n_ranks)]
         dist.all_gather(everyone, digests)
-    else:
-        everyone = [digests]
     table = torch.stack(everyone).cpu()
     differs = (table != table[0]).any(0)
     if differs.any():

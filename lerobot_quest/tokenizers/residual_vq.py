@@ -152,11 +152,13 @@ class ResidualVQTokenizer(ActionTokenizer):
         block_dim = self.block_size * config.action_dim
         self.encoder = mlp(block_dim, config.hidden_dim, config.n_hidden_layers, config.latent_dim)
         self.decoder = mlp(config.latent_dim, config.hidden_dim, config.n_hidden_layers, block_dim)
+        # Built inside a process group (torchrun / accelerate): EMA, k-means and revival see all processes' data.
+        self.sync_codebooks = world_size() > 1
         self.rvq = ResidualVQ(dim=config.latent_dim, num_quantizers=config.num_quantizers,
                               codebook_size=config.codebook_size, decay=config.ema_decay,
                               commitment_weight=config.commitment_weight, kmeans_init=config.kmeans_init,
                               kmeans_iters=config.kmeans_iters, rotation_trick=False,
-                              sync_codebook=world_size() > 1, **_dead_code_kwargs(config.dead_code_threshold))
+                              sync_codebook=self.sync_codebooks, **_dead_code_kwargs(config.dead_code_threshold))
 
     @property
     def codebook_size(self) -> int:
@@ -235,6 +237,10 @@ class ResidualVQTokenizer(ActionTokenizer):
             block_mask = ~action_is_pad[:, :: self.block_size]  # a block counts when its first action is real
             step_valid = ~action_is_pad & block_mask.repeat_interleave(self.block_size, dim=1)
             if not block_mask.any():
+                if self.sync_codebooks:
+                    # The other processes would wait for this one in the codebook all-reduce forever.
+                    raise ValueError("rvq tokenizer: every action block of this batch is padding (action_is_pad); "
+                                     "with several processes each one needs a block inside an episode per batch")
                 zero = latents.sum() * 0.0
                 return zero, {"recon_l1": 0.0, "commitment": 0.0, "codebook_usage": 0.0}
             if block_mask.all():
