@@ -7,6 +7,8 @@ evaluates every checkpoint on the same seeded episodes.
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import importlib.metadata
 import json
 import os
@@ -27,7 +29,34 @@ BIN = Path(sys.executable).parent
 ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
 # lerobot-train's periodic log line, e.g. "step:200 smpl:6K ep:30 epch:1.2 loss:0.123 grdn:1.5 lr:1.0e-04
 # updt_s:0.150 data_s:0.060"
+# LeRobot's diffusion at its default sizes is too slow to train and roll out on a CPU: quick modes use a smaller
+# U-Net and 10 DDIM denoising steps.
+DIFFUSION_CPU_ARGS = ("--policy.down_dims=[128,256,512]", "--policy.noise_scheduler_type=DDIM",
+                      "--policy.num_inference_steps=10")
 _LOG_LINE = re.compile(r"step:(?P<step>\S+) .*?loss:(?P<loss>\S+) .*?updt_s:(?P<updt>\S+) data_s:(?P<data>\S+)")
+
+
+def mode_parser(doc: str, modes: dict) -> argparse.ArgumentParser:
+    """`--quick` (default) / `--full`, `--results-dir`, and `--<field>` for every int field of the modes."""
+    parser = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    choice = parser.add_mutually_exclusive_group()
+    choice.add_argument("--quick", dest="mode", action="store_const", const="quick", help="the default")
+    choice.add_argument("--full", dest="mode", action="store_const", const="full")
+    parser.set_defaults(mode="quick")
+    for f in dataclasses.fields(next(iter(modes.values()))):
+        if f.type == "int":
+            parser.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=int,
+                                help="overrides the mode's value")
+    parser.add_argument("--results-dir", type=Path, default=RESULTS_DIR, help="where to write the results")
+    return parser
+
+
+def resolve_mode(args: argparse.Namespace, modes: dict, **overrides):
+    """The chosen mode with the int flags (and `overrides`, where not None) that were given."""
+    mode = modes[args.mode]
+    given = {f.name: getattr(args, f.name) for f in dataclasses.fields(mode)
+             if f.type == "int" and getattr(args, f.name) is not None}
+    return dataclasses.replace(mode, **given, **{k: v for k, v in overrides.items() if v is not None})
 
 
 @dataclass

@@ -15,10 +15,9 @@ Writes benchmarks/results/metaworld_ml45.{md,json,png}.
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import tempfile
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import harness
@@ -53,9 +52,7 @@ MODES = {
     "quick": Mode(tasks=("button-press-v3", "reach-v3", "door-open-v3", "drawer-close-v3", "plate-slide-v3"),
                   held_out=("door-lock-v3", "door-unlock-v3"), demos=20, steps=1500, tokenizer_steps=600,
                   batch_size=32, episodes=10, shots=5, finetune_steps=400, quest_preset="quest_cpu.yaml",
-                  # A smaller U-Net and 10 DDIM steps keep diffusion's CPU training and rollouts affordable.
-                  diffusion_args=("--policy.down_dims=[128,256,512]", "--policy.noise_scheduler_type=DDIM",
-                                  "--policy.num_inference_steps=10")),
+                  diffusion_args=harness.DIFFUSION_CPU_ARGS),
     "full": Mode(tasks=("button-press-v3", "reach-v3", "door-open-v3", "drawer-close-v3", "plate-slide-v3",
                         "window-open-v3", "drawer-open-v3", "push-v3", "faucet-open-v3", "coffee-button-v3"),
                  held_out=("bin-picking-v3", "box-close-v3", "hand-insert-v3", "door-lock-v3", "door-unlock-v3"),
@@ -167,32 +164,15 @@ def plot(mode: Mode, results: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def parse_args() -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    modes = parser.add_mutually_exclusive_group()
-    modes.add_argument("--quick", dest="mode", action="store_const", const="quick", help="default")
-    modes.add_argument("--full", dest="mode", action="store_const", const="full")
-    parser.set_defaults(mode="quick")
+def main() -> None:
+    parser = harness.mode_parser(__doc__, MODES)
     parser.add_argument("--peers", nargs="+", choices=PEERS, default=list(PEERS))
     parser.add_argument("--tasks", nargs="+", help="training tasks (overrides the mode's)")
     parser.add_argument("--held-out", nargs="+", help="few-shot tasks (overrides the mode's)")
-    for name in ("demos", "steps", "tokenizer-steps", "batch-size", "episodes", "finetune-steps", "episode-length"):
-        parser.add_argument(f"--{name}", type=int, help="overrides the mode's value")
     parser.add_argument("--work-dir", type=Path, help="keep datasets and checkpoints here (default: a temp dir)")
-    parser.add_argument("--results-dir", type=Path, default=harness.RESULTS_DIR)
-    return parser.parse_args()
-
-
-def main() -> None:
-    args = parse_args()
-    mode = MODES[args.mode]
-    overrides = {k: getattr(args, k) for k in ("demos", "steps", "tokenizer_steps", "batch_size", "episodes",
-                                               "finetune_steps", "episode_length") if getattr(args, k) is not None}
-    if args.tasks:
-        overrides["tasks"] = tuple(args.tasks)
-    if args.held_out:
-        overrides["held_out"] = tuple(args.held_out)
-    mode = replace(mode, **overrides)
+    args = parser.parse_args()
+    mode = harness.resolve_mode(args, MODES, tasks=args.tasks and tuple(args.tasks),
+                                held_out=args.held_out and tuple(args.held_out))
     meta = harness.machine_info(mode=args.mode, seed=SEED, eval_seed=EVAL_SEED, **{k: v for k, v in vars(mode).items()})
     work = args.work_dir or Path(tempfile.mkdtemp(prefix="bench_metaworld_"))
     work.mkdir(parents=True, exist_ok=True)

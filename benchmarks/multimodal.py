@@ -16,10 +16,9 @@ Writes benchmarks/results/multimodal.{md,json,png}.
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import tempfile
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import harness
@@ -50,8 +49,7 @@ class Mode:
 
 MODES = {
     "quick": Mode(demos=200, steps=2000, tokenizer_steps=600, batch_size=64, episodes=50, episode_length=100,
-                  diffusion_args=("--policy.down_dims=[128,256,512]", "--policy.noise_scheduler_type=DDIM",
-                                  "--policy.num_inference_steps=10")),
+                  diffusion_args=harness.DIFFUSION_CPU_ARGS),
     "full": Mode(demos=1000, steps=20000, tokenizer_steps=5000, batch_size=256, episodes=200, episode_length=100),
 }
 
@@ -169,19 +167,10 @@ def plot(demos: dict, results: dict, path: Path) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    modes = parser.add_mutually_exclusive_group()
-    modes.add_argument("--quick", dest="mode", action="store_const", const="quick", help="default")
-    modes.add_argument("--full", dest="mode", action="store_const", const="full")
-    parser.set_defaults(mode="quick")
+    parser = harness.mode_parser(__doc__, MODES)
     parser.add_argument("--peers", nargs="+", choices=PEERS, default=list(PEERS))
-    for name in ("demos", "steps", "tokenizer-steps", "batch-size", "episodes", "episode-length"):
-        parser.add_argument(f"--{name}", type=int, help="overrides the mode's value")
-    parser.add_argument("--results-dir", type=Path, default=harness.RESULTS_DIR)
     args = parser.parse_args()
-    mode = replace(MODES[args.mode], **{k: getattr(args, k) for k in ("demos", "steps", "tokenizer_steps",
-                                                                     "batch_size", "episodes", "episode_length")
-                                        if getattr(args, k) is not None})
+    mode = harness.resolve_mode(args, MODES)
     meta = harness.machine_info(mode=args.mode, seed=SEED, eval_seed=EVAL_SEED, **vars(mode))
     work = Path(tempfile.mkdtemp(prefix="bench_maze_"))
     try:

@@ -18,19 +18,16 @@ Writes benchmarks/results/speed.md, speed.json and, when matplotlib is installed
 from __future__ import annotations
 
 import argparse
-import importlib.metadata
 import importlib.util
 import json
-import os
-import platform
 import statistics
 import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from datetime import datetime, timezone
 from pathlib import Path
 
+import harness
 import torch
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import FeatureType, PolicyFeature
@@ -312,21 +309,8 @@ def benchmark(name: str, spec: PolicySpec, setting: Setting, frames: dict[str, T
 
 
 def machine_info(mode: str, warmup: int, steps: int, calls: int) -> dict[str, object]:
-    return {
-        "date_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "nproc": os.cpu_count(),
-        "torch": torch.__version__,
-        "torch_threads": torch.get_num_threads(),
-        "lerobot": importlib.metadata.version("lerobot"),
-        "mode": mode,
-        "seed": SEED,
-        "batch_size": BATCH_SIZE,
-        "train_warmup_steps": warmup,
-        "train_timed_steps": steps,
-        "select_action_calls": calls,
-    }
+    return harness.machine_info(mode=mode, seed=SEED, batch_size=BATCH_SIZE, train_warmup_steps=warmup,
+                                train_timed_steps=steps, select_action_calls=calls)
 
 
 def _fmt(value: float | None) -> str:

@@ -14,7 +14,6 @@ Writes benchmarks/results/tokenizer_quality.{md,json,png}.
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import tempfile
 import time
@@ -98,18 +97,10 @@ def plot(rows: dict[str, dict], path: Path) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    modes = parser.add_mutually_exclusive_group()
-    modes.add_argument("--quick", dest="mode", action="store_const", const="quick", help="default")
-    modes.add_argument("--full", dest="mode", action="store_const", const="full")
-    parser.set_defaults(mode="quick")
+    parser = harness.mode_parser(__doc__, MODES)
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
-    parser.add_argument("--demos", type=int)
-    parser.add_argument("--steps", type=int)
-    parser.add_argument("--results-dir", type=Path, default=harness.RESULTS_DIR)
     args = parser.parse_args()
-    mode = MODES[args.mode]
-    mode = Mode(args.demos or mode.demos, args.steps or mode.steps, mode.batch_size, mode.fsq_width, mode.fsq_layers)
+    mode = harness.resolve_mode(args, MODES)
     meta = harness.machine_info(mode=args.mode, seed=SEED, tasks=args.tasks, **vars(mode))
     work = Path(tempfile.mkdtemp(prefix="bench_tokenizers_"))
     try:

@@ -17,10 +17,9 @@ Writes benchmarks/results/vqbet_comparison.{md,json,png}.
 
 from __future__ import annotations
 
-import argparse
 import shutil
 import tempfile
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import harness
@@ -170,22 +169,11 @@ def plot(results: dict, path: Path) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    modes = parser.add_mutually_exclusive_group()
-    modes.add_argument("--quick", dest="mode", action="store_const", const="quick", help="default")
-    modes.add_argument("--full", dest="mode", action="store_const", const="full")
-    parser.set_defaults(mode="quick")
-    parser.add_argument("--tasks", nargs="+")
-    for name in ("demos", "steps", "tokenizer-steps", "batch-size", "episodes", "episode-length"):
-        parser.add_argument(f"--{name}", type=int, help="overrides the mode's value")
+    parser = harness.mode_parser(__doc__, MODES)
+    parser.add_argument("--tasks", nargs="+", help="MetaWorld tasks (overrides the mode's)")
     parser.add_argument("--peers", nargs="+", choices=("quest_vqbet", "vqbet"), default=["quest_vqbet", "vqbet"])
-    parser.add_argument("--results-dir", type=Path, default=harness.RESULTS_DIR)
     args = parser.parse_args()
-    overrides = {k: getattr(args, k) for k in ("demos", "steps", "tokenizer_steps", "batch_size", "episodes",
-                                               "episode_length") if getattr(args, k) is not None}
-    if args.tasks:
-        overrides["tasks"] = tuple(args.tasks)
-    mode = replace(MODES[args.mode], **overrides)
+    mode = harness.resolve_mode(args, MODES, tasks=args.tasks and tuple(args.tasks))
     meta = harness.machine_info(mode=args.mode, seed=SEED, eval_seed=EVAL_SEED, image_size=IMAGE_SIZE, **vars(mode))
     work = Path(tempfile.mkdtemp(prefix="bench_vqbet_"))
     try:
