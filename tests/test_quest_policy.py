@@ -125,6 +125,17 @@ def test_unknown_task_is_refused():
         policy.select_action(obs)
 
 
+def test_single_task_policy_acts_on_any_task_string():
+    """A one-task policy has nothing to condition on; LeRobot's pusht env, for one, reports the task as ''."""
+    policy = tiny_policy(STATE, task_names=["push the T"]).eval()
+    obs = observation(STATE)
+    torch.manual_seed(1)
+    expected = policy.select_action({**obs, "task": ["push the T"] * 2})
+    policy.reset()
+    torch.manual_seed(1)
+    assert torch.equal(policy.select_action({**obs, "task": [""] * 2}), expected)
+
+
 def test_n_action_steps_longer_than_chunk_is_refused():
     with pytest.raises(ValueError, match="n_action_steps"):
         tiny_policy(STATE, n_action_steps=9)

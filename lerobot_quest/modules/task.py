@@ -55,6 +55,10 @@ class TaskEmbedding(_TaskConditioning):
         self.embedding = nn.Embedding(len(task_names), dim)
 
     def forward(self, tasks: list[str], device: torch.device) -> Tensor:  # -> (B, 1, dim)
+        if len(self.index) == 1:
+            # A single-task policy has nothing to condition on, and some envs (LeRobot's pusht) report no task
+            # string at all: every input gets the one row.
+            return self.embedding.weight[:1].expand(len(tasks), -1).unsqueeze(1)
         return self.embedding(self._ids(tasks, device)).unsqueeze(1)
 
     def extend(self, names: list[str]) -> None:
