@@ -114,7 +114,7 @@ def select_action_latency(name: str, checkpoint: Path, dataset) -> tuple[speed.L
     keys = [k for k in dataset.features if k.startswith("observation.")]
     observations = []
     for i in range(LATENCY_CALLS):
-        frame = dataset[i]
+        frame = dataset[i % len(dataset)]
         obs = {k: frame[k].unsqueeze(0) for k in keys}
         observations.append(preprocessor({**obs, "task": [frame["task"]]}))
     torch.manual_seed(SEED)

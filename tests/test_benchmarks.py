@@ -40,6 +40,8 @@ def test_tokenizer_benchmark_smoke(tmp_path):
 
 
 def test_vqbet_comparison_smoke(tmp_path):
+    """Also the check that LeRobot's vqbet and quest_vqbet train (lerobot-train) and evaluate in one environment
+    on the same one-camera + state data, at their default sizes."""
     results = _run("vqbet_comparison.py", tmp_path, "--tasks", "reach-v3", "--demos", "1", "--steps", "2",
                    "--tokenizer-steps", "1", "--batch-size", "4", "--episodes", "1", "--episode-length", "5")["results"]
     assert set(results) == {"quest_vqbet", "vqbet"}

@@ -103,20 +103,19 @@ def metaworld_chunks(dataset_root: Path, chunk_size: int) -> tuple[torch.Tensor,
     return torch.stack([actions[i: i + chunk_size] for i in starts]), dataset.meta.stats["action"]
 
 
-def write_metaworld(root: Path, tasks: list[str], episodes: int, obs_type: str, drop: tuple[str, ...] = (),
-                    goal_frames: int = 0) -> Path:
-    """Record expert episodes; `drop` leaves features out, `goal_frames` > 0 adds `observation.goal`: the
-    last goal_frames states of the episode, written into every frame (how a dataset provides goals)."""
+def write_metaworld(root: Path, tasks: list[str], episodes: int, obs_type: str, goal_frames: int = 0) -> Path:
+    """Record expert episodes; `goal_frames` > 0 adds `observation.goal`: the last goal_frames states of the
+    episode, written into every frame (how a dataset provides goals)."""
     from lerobot_quest.data.metaworld import metaworld_episodes, metaworld_features
     from lerobot_quest.data.writer import write_dataset
 
-    features = {k: v for k, v in metaworld_features(obs_type, 32).items() if k not in drop}
+    features = metaworld_features(obs_type, 32)
     if goal_frames:
         features["observation.goal"] = {"dtype": "float32", "shape": (goal_frames, 4), "names": None}
 
     def recorded():
         for episode in metaworld_episodes(tasks, episodes, 0, 0.1, 100, obs_type, 32):
-            frames = [{k: v for k, v in frame.items() if k not in drop} for frame in episode]
+            frames = episode
             if goal_frames:
                 goal = np.stack([frame["observation.state"] for frame in frames[-goal_frames:]])
                 frames = [{**frame, "observation.goal": goal} for frame in frames]
@@ -443,24 +442,6 @@ def test_resume_across_the_stage_switch_matches_an_uninterrupted_run(trained_vqb
     assert int(resumed["training_step"]) == 6
     for key, value in expected.items():
         torch.testing.assert_close(resumed[key], value, msg=f"{key} differs after resuming at step 2")
-
-
-def test_builtin_vqbet_and_quest_vqbet_train_on_the_same_pixel_data(tmp_path):
-    """One camera + state (the only layout LeRobot's vqbet accepts), both policies in one environment."""
-    data = write_metaworld(tmp_path / "mw_pixels", ["reach-v3"], 2, "pixels_state",
-                           drop=("observation.environment_state",))
-    train(data, tmp_path / "builtin", "--policy.type=vqbet", "--policy.device=cpu", "--policy.push_to_hub=false",
-          "--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true", "--policy.crop_shape=null",
-          "--policy.n_vqvae_training_steps=2", "--policy.gpt_n_layer=1", "--policy.gpt_n_head=2",
-          "--policy.gpt_hidden_dim=32", "--policy.gpt_input_dim=32", "--policy.gpt_output_dim=32",
-          "--steps=3", "--save_freq=3")
-    proc = train(data, tmp_path / "ours", *TINY_VQBET, "--policy.tokenizer_steps=2", "--steps=3", "--save_freq=3")
-    assert "stage:2.000" in proc.stdout + proc.stderr
-    for run, policy_type in (("builtin", "vqbet"), ("ours", "quest_vqbet")):
-        final = tmp_path / run / "checkpoints" / "last" / "pretrained_model"
-        assert load_json(final / "config.json")["type"] == policy_type
-    weights = load_file(tmp_path / "ours" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors")
-    assert any(k.startswith("observation_encoder.cameras.observation_image") for k in weights)
 
 
 def test_goal_conditioned_state_only_training(tmp_path):

@@ -12,7 +12,7 @@ from collections.abc import Iterator
 import numpy as np
 from tqdm import tqdm
 
-from lerobot_quest.data.writer import Frame
+from lerobot_quest.data.writer import Frame, env_frame
 from lerobot_quest.envs.maze import MAZE_ACTION_DIM, MAZE_GOALS, FourGoalMazeEnv
 
 # PD gains on position error (per unit) and velocity; tuned for 0.1 s control steps to stop inside the reach radius.
@@ -45,12 +45,7 @@ def maze_episodes(n_episodes: int, seed: int, noise: float, episode_length: int,
             target = np.array(MAZE_GOALS[next(g for g in plan if g not in info["goal_order"])])
             action = expert_action(env.state, target) + noise * rng.standard_normal(MAZE_ACTION_DIM)
             action = np.clip(action, -1.0, 1.0).astype(np.float32)
-            frame: Frame = {"observation.state": obs["agent_pos"].astype(np.float32),
-                            "observation.environment_state": obs["environment_state"].astype(np.float32),
-                            "action": action, "task": env.task_description}
-            if "pixels" in obs:
-                frame["observation.image"] = obs["pixels"]
-            frames.append(frame)
+            frames.append(env_frame(obs, action, env.task_description))
             obs, _, success, truncated, info = env.step(action)
             if success or truncated:
                 break

@@ -8,7 +8,7 @@ from collections.abc import Iterator
 import numpy as np
 from tqdm import tqdm
 
-from lerobot_quest.data.writer import Frame
+from lerobot_quest.data.writer import Frame, env_frame
 from lerobot_quest.envs.metaworld import ACTION_DIM, AGENT_POS_DIM, STATE_DIM, MetaWorldStateEnv, expert_policy
 
 
@@ -45,12 +45,7 @@ def metaworld_episodes(tasks: list[str], episodes_per_task: int, seed: int, nois
             for _ in range(episode_length):
                 action = expert.get_action(env.state) + noise * rng.standard_normal(ACTION_DIM)
                 action = np.clip(action, -1.0, 1.0).astype(np.float32)
-                frame: Frame = {"observation.state": obs["agent_pos"].astype(np.float32),
-                                "observation.environment_state": obs["environment_state"].astype(np.float32),
-                                "action": action, "task": env.task_description}
-                if "pixels" in obs:
-                    frame["observation.image"] = obs["pixels"]
-                frames.append(frame)
+                frames.append(env_frame(obs, action, env.task_description))
                 obs, _, success, truncated, _ = env.step(action)
                 if success or truncated:
                     break

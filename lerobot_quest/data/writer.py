@@ -48,6 +48,17 @@ def atomic_dataset_dir(root: Path, overwrite: bool = False) -> Iterator[Path]:
         shutil.rmtree(staging, ignore_errors=True)
 
 
+def env_frame(obs: dict[str, np.ndarray], action: np.ndarray, task: str) -> Frame:
+    """A dataset frame from an observation of our state envs (`agent_pos`, `environment_state`, optional
+    `pixels`, named as the env configs' features_map names them) and the action taken from it."""
+    frame: Frame = {"observation.state": obs["agent_pos"].astype(np.float32),
+                    "observation.environment_state": obs["environment_state"].astype(np.float32),
+                    "action": action, "task": task}
+    if "pixels" in obs:
+        frame["observation.image"] = obs["pixels"]
+    return frame
+
+
 def write_dataset(root: Path, repo_id: str, fps: int, features: dict, episodes: Iterable[list[Frame]],
                   overwrite: bool = False, robot_type: str | None = None) -> LeRobotDataset:
     """Write episodes (lists of frames with a 'task' string) and return the finished dataset, loaded from disk."""
