@@ -48,7 +48,7 @@ class Mode:
 
 
 MODES = {
-    "quick": Mode(demos=200, steps=2000, tokenizer_steps=600, batch_size=64, episodes=50, episode_length=100,
+    "quick": Mode(demos=200, steps=1500, tokenizer_steps=500, batch_size=32, episodes=50, episode_length=100,
                   diffusion_args=harness.DIFFUSION_CPU_ARGS),
     "full": Mode(demos=1000, steps=20000, tokenizer_steps=5000, batch_size=256, episodes=200, episode_length=100),
 }

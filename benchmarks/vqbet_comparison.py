@@ -47,7 +47,7 @@ class Mode:
 
 
 MODES = {
-    "quick": Mode(tasks=("button-press-v3", "reach-v3"), demos=15, steps=600, tokenizer_steps=200, batch_size=16,
+    "quick": Mode(tasks=("button-press-v3", "reach-v3"), demos=15, steps=400, tokenizer_steps=150, batch_size=16,
                   episodes=10, episode_length=150),
     "full": Mode(tasks=("button-press-v3", "reach-v3", "door-open-v3", "drawer-close-v3", "plate-slide-v3"),
                  demos=50, steps=20000, tokenizer_steps=5000, batch_size=64, episodes=50, episode_length=200),
