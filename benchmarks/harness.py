@@ -25,6 +25,7 @@ from pathlib import Path
 import torch
 
 RESULTS_DIR = Path(__file__).parent / "results"
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 BIN = Path(sys.executable).parent
 ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
 # lerobot-train's periodic log line, e.g. "step:200 smpl:6K ep:30 epch:1.2 loss:0.123 grdn:1.5 lr:1.0e-04
@@ -34,6 +35,22 @@ ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_
 DIFFUSION_CPU_ARGS = ("--policy.down_dims=[128,256,512]", "--policy.noise_scheduler_type=DDIM",
                       "--policy.num_inference_steps=10")
 _LOG_LINE = re.compile(r"step:(?P<step>\S+) .*?loss:(?P<loss>\S+) .*?updt_s:(?P<updt>\S+) data_s:(?P<data>\S+)")
+
+
+def peer_args(name: str, tokenizer_steps: int, quest_preset: str = "quest_cpu.yaml",
+              diffusion_args: tuple[str, ...] = ()) -> list[str]:
+    """lerobot-train policy flags of one peer; the two-stage ones spend `tokenizer_steps` on the tokenizer."""
+    if name == "quest":
+        return [f"--policy=include {CONFIGS / 'policy' / quest_preset}", f"--policy.tokenizer_steps={tokenizer_steps}"]
+    if name == "quest_vqbet":
+        return ["--policy.type=quest_vqbet", f"--policy.tokenizer_steps={tokenizer_steps}"]
+    if name == "vqbet":
+        # No ImageNet weights offline: a ResNet-18 from scratch with GroupNorm (how lerobot/vqbet_pusht was trained).
+        return ["--policy.type=vqbet", f"--policy.n_vqvae_training_steps={tokenizer_steps}",
+                "--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true"]
+    if name == "diffusion":
+        return ["--policy.type=diffusion", *diffusion_args]
+    raise ValueError(f"unknown peer {name!r}")
 
 
 def mode_parser(doc: str, modes: dict) -> argparse.ArgumentParser:

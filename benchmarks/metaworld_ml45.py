@@ -25,7 +25,6 @@ import harness
 from lerobot_quest.data.generate import GenerateConfig, generate
 from lerobot_quest.envs.metaworld import MetaWorldStateEnvConfig
 
-REPO = Path(__file__).resolve().parents[1]
 SEED = 0
 EVAL_SEED = 1000
 PAPER = {"multitask": 91.7, "fewshot": 72.0}  # QueST on ML45 (paper Fig. 3), for reference
@@ -59,17 +58,6 @@ MODES = {
                  demos=100, steps=30000, tokenizer_steps=10000, batch_size=64, episodes=50, shots=5,
                  finetune_steps=3000, quest_preset="quest_metaworld.yaml"),
 }
-
-
-def peer_args(name: str, mode: Mode) -> list[str]:
-    if name == "quest":
-        return [f"--policy=include {REPO / 'configs/policy' / mode.quest_preset}",
-                f"--policy.tokenizer_steps={mode.tokenizer_steps}"]
-    if name == "quest_vqbet":
-        return ["--policy.type=quest_vqbet", f"--policy.tokenizer_steps={mode.tokenizer_steps}"]
-    if name == "diffusion":
-        return ["--policy.type=diffusion", *mode.diffusion_args]
-    raise ValueError(f"unknown peer {name!r}")
 
 
 def finetune_args(name: str, checkpoint: Path) -> list[str]:
@@ -182,7 +170,8 @@ def main() -> None:
         results = {}
         for peer in args.peers:
             print(f"... {peer}: multitask training", flush=True)
-            trained = harness.train(peer_args(peer, mode), train_data, work / f"{peer}_multitask", mode.steps,
+            policy_args = harness.peer_args(peer, mode.tokenizer_steps, mode.quest_preset, mode.diffusion_args)
+            trained = harness.train(policy_args, train_data, work / f"{peer}_multitask", mode.steps,
                                     mode.batch_size, SEED)
             multitask = evaluate(trained.checkpoint, mode.tasks, mode)
             print(f"... {peer}: {mode.shots}-shot fine-tuning", flush=True)

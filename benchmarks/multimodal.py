@@ -54,15 +54,6 @@ MODES = {
 }
 
 
-def peer_args(name: str, mode: Mode) -> list[str]:
-    if name == "quest":
-        return [f"--policy=include {Path(__file__).resolve().parents[1] / 'configs/policy/quest_cpu.yaml'}",
-                f"--policy.tokenizer_steps={mode.tokenizer_steps}"]
-    if name == "quest_vqbet":
-        return ["--policy.type=quest_vqbet", f"--policy.tokenizer_steps={mode.tokenizer_steps}"]
-    return ["--policy.type=diffusion", *mode.diffusion_args]
-
-
 def goal_orders(flags: torch.Tensor, episode_index: torch.Tensor, reached: list[int]) -> list[list[int]]:
     """Per episode, the goals in the order their 'reached' flag first turned on (ties by goal index).
 
@@ -181,7 +172,8 @@ def main() -> None:
         results = {}
         for peer in args.peers:
             print(f"... {peer}", flush=True)
-            trained = harness.train(peer_args(peer, mode), data, work / peer, mode.steps, mode.batch_size, SEED)
+            policy_args = harness.peer_args(peer, mode.tokenizer_steps, diffusion_args=mode.diffusion_args)
+            trained = harness.train(policy_args, data, work / peer, mode.steps, mode.batch_size, SEED)
             info = harness.evaluate(trained.checkpoint, env, mode.episodes, batch_size=min(mode.episodes, 10),
                                     seed=EVAL_SEED, episode_data=True)
             episodes = info["episodes"]

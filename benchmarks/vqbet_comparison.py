@@ -54,14 +54,6 @@ MODES = {
 }
 
 
-def peer_args(name: str, mode: Mode) -> list[str]:
-    if name == "quest_vqbet":
-        return ["--policy.type=quest_vqbet", f"--policy.tokenizer_steps={mode.tokenizer_steps}"]
-    # No ImageNet weights offline: a ResNet-18 from scratch with GroupNorm (how lerobot/vqbet_pusht was trained).
-    return ["--policy.type=vqbet", f"--policy.n_vqvae_training_steps={mode.tokenizer_steps}",
-            "--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true"]
-
-
 def record(mode: Mode, work: Path):
     """Pixel demonstrations with the 39-d state removed, so both policies see the same inputs."""
     from lerobot.datasets.dataset_tools import remove_feature
@@ -69,10 +61,8 @@ def record(mode: Mode, work: Path):
     full = generate(GenerateConfig(tasks=list(mode.tasks), episodes_per_task=mode.demos, root=work / "mw_pixels_full",
                                    repo_id="local/mw_pixels_full", seed=SEED, obs_type="pixels_state",
                                    image_size=IMAGE_SIZE))
-    remove_feature(full, "observation.environment_state", output_dir=work / "mw_pixels", repo_id="local/mw_pixels")
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    return LeRobotDataset("local/mw_pixels", root=work / "mw_pixels")
+    return remove_feature(full, "observation.environment_state", output_dir=work / "mw_pixels",
+                          repo_id="local/mw_pixels")
 
 
 def action_chunks(dataset, chunk: int) -> torch.Tensor:
@@ -183,8 +173,8 @@ def main() -> None:
         results = {}
         for peer in args.peers:
             print(f"... {peer}", flush=True)
-            trained = harness.train(peer_args(peer, mode), Path(dataset.root), work / peer, mode.steps,
-                                    mode.batch_size, SEED, log_freq=max(mode.steps // 20, 1))
+            trained = harness.train(harness.peer_args(peer, mode.tokenizer_steps), Path(dataset.root), work / peer,
+                                    mode.steps, mode.batch_size, SEED, log_freq=max(mode.steps // 20, 1))
             latency, usage = select_action_latency(peer, trained.checkpoint, dataset)
             info = harness.evaluate(trained.checkpoint, env, mode.episodes, batch_size=min(mode.episodes, 5),
                                     seed=EVAL_SEED)
