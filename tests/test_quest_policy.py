@@ -9,7 +9,8 @@ from safetensors.torch import load_file
 
 from lerobot_quest.policies.quest.configuration_quest import QuestConfig
 from lerobot_quest.policies.quest.modeling_quest import QuestPolicy
-from lerobot_quest.tokenizers import ActionTokenizer, FSQSkillTokenizer, FSQTokenizerConfig
+from lerobot_quest.tokenizers import (ActionTokenizer, FSQSkillTokenizer, FSQTokenizerConfig,
+                                     ResidualVQTokenizerConfig)
 from tests.conftest import TINY_QUEST, assert_tokenizer_frozen, load_json, train
 
 CAMERAS = {"observation.images.front": PolicyFeature(FeatureType.VISUAL, (3, 32, 32)),
@@ -67,10 +68,35 @@ def test_replans_every_n_action_steps(monkeypatch):
     policy = tiny_policy(STATE).eval()
     calls = []
     original = policy.predict_action_chunk
-    monkeypatch.setattr(policy, "predict_action_chunk", lambda batch: calls.append(1) or original(batch))
+    monkeypatch.setattr(policy, "predict_action_chunk", lambda batch, **kw: calls.append(1) or original(batch, **kw))
     for _ in range(9):
         policy.select_action(observation(STATE))
     assert len(calls) == 3  # steps 0, 4, 8 with n_action_steps=4
+
+
+@pytest.mark.parametrize(("tokenizer", "codes_needed"), [
+    (FSQTokenizerConfig(chunk_size=8, hidden_dim=32, n_heads=2, encoder_layers=1, decoder_layers=1,
+                        fsq_levels=[5, 3], downsample_factor=2), 4),
+    (FSQTokenizerConfig(chunk_size=8, hidden_dim=32, n_heads=2, encoder_layers=1, decoder_layers=1,
+                        fsq_levels=[5, 3], downsample_factor=2, decoder_cross_attention="block_causal"), 2),
+    (ResidualVQTokenizerConfig(chunk_size=8, block_size=2, num_quantizers=2, codebook_size=8, hidden_dim=16), 4),
+], ids=["fsq-full", "fsq-block-causal", "rvq-blocks"])
+def test_replanning_predicts_only_the_codes_the_executed_actions_need(tokenizer, codes_needed, monkeypatch):
+    policy = tiny_policy(STATE, tokenizer=tokenizer).eval()  # executes 4 of 8 actions per chunk
+    obs = observation(STATE, time_axis=True)
+    torch.manual_seed(5)
+    full = policy.predict_action_chunk(obs)
+    sampled = []
+    original = policy.prior.sample
+    monkeypatch.setattr(policy.prior, "sample", lambda *a: sampled.append(original(*a)) or sampled[-1])
+    torch.manual_seed(5)
+    policy.reset()
+    executed = torch.stack([policy.select_action({k: v if k == "task" else v[:, -1] for k, v in obs.items()})
+                            for _ in range(4)], dim=1)
+    assert sampled[0].shape[1] == codes_needed
+    torch.testing.assert_close(executed, full[:, :4], rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match=r"codes of shape"):
+        policy.tokenizer.decode(sampled[0][:, :-1], n_steps=4)
 
 
 def test_kv_cached_sampling_matches_full_recomputation():

@@ -106,9 +106,29 @@ class ActionTokenizer(nn.Module, abc.ABC):
         """Raw actions (B, chunk_size, action_dim) -> codes (B, tokens_per_chunk) long."""
 
     @abc.abstractmethod
-    def decode(self, codes: Tensor) -> Tensor:
+    def decode(self, codes: Tensor, n_steps: int | None = None) -> Tensor:
         """Codes (B, tokens_per_chunk) long -> raw actions (B, chunk_size, action_dim), float32 also under autocast
-        (environments and lerobot-eval take float32 actions)."""
+        (environments and lerobot-eval take float32 actions).
+
+        With `n_steps`, only the first n_steps actions (B, n_steps, action_dim), from only the first
+        `prefix_codes(n_steps)` codes (more are accepted and ignored): exactly the prefix of the full decoding.
+        """
+
+    def prefix_codes(self, n_steps: int) -> int:
+        """How many leading codes the first `n_steps` decoded actions depend on; a policy that executes only
+        those actions needs to predict no more codes than this."""
+        if not 1 <= n_steps <= self.chunk_size:
+            raise ValueError(f"n_steps must be between 1 and the chunk size {self.chunk_size}, got {n_steps}")
+        return self.tokens_per_chunk
+
+    def codes_to_decode(self, codes: Tensor, n_steps: int | None) -> Tensor:
+        """The leading codes `decode(codes, n_steps)` reads, after checking they are there."""
+        needed = self.tokens_per_chunk if n_steps is None else self.prefix_codes(n_steps)
+        if codes.dim() != 2 or codes.shape[1] < needed or (n_steps is None and codes.shape[1] != needed):
+            prefix = "" if n_steps is None else f" (or longer) for the first {n_steps} actions"
+            raise ValueError(f"{self.config.type} tokenizer decodes codes of shape (B, {needed}){prefix}, "
+                             f"got {tuple(codes.shape)}")
+        return codes[:, :needed]
 
     @abc.abstractmethod
     def quantized(self, actions: Tensor) -> Tensor:

@@ -138,12 +138,20 @@ class FSQSkillTokenizer(ActionTokenizer):
         with full_precision(latents):
             return self.fsq(latents.float())
 
+    def prefix_codes(self, n_steps: int) -> int:
+        """Self-attention over the decoded steps is causal, so a prefix needs all codes only when every step
+        cross-attends to all of them ("full")."""
+        n_codes = super().prefix_codes(n_steps)
+        if self.config.decoder_cross_attention == "block_causal":
+            return -(-n_steps // self.config.downsample_factor)
+        return n_codes
+
     def decode_latents(self, codes: Tensor, n_steps: int | None = None) -> Tensor:
         """Normalised actions from quantised code vectors (B, n, hidden); `n_steps` < chunk_size decodes only
-        a prefix."""
+        a prefix, which needs only the first `prefix_codes(n_steps)` code vectors."""
         n_steps = self.chunk_size if n_steps is None else n_steps
         queries = self.positions[:n_steps].expand(codes.shape[0], -1, -1)
-        mask = None if self.memory_mask is None else self.memory_mask[:n_steps]
+        mask = None if self.memory_mask is None else self.memory_mask[:n_steps, : codes.shape[1]]
         return self.action_head(self.decoder(queries, memory=codes, memory_mask=mask))
 
     def encode(self, actions: Tensor) -> Tensor:
@@ -152,8 +160,9 @@ class FSQSkillTokenizer(ActionTokenizer):
     def quantized(self, actions: Tensor) -> Tensor:
         return self._quantize(actions)[0]
 
-    def decode(self, codes: Tensor) -> Tensor:
-        return self.unnormalize(self.decode_latents(self.codes_to_latents(codes)).float())
+    def decode(self, codes: Tensor, n_steps: int | None = None) -> Tensor:
+        latents = self.codes_to_latents(self.codes_to_decode(codes, n_steps))
+        return self.unnormalize(self.decode_latents(latents, n_steps).float())
 
     def codes_to_latents(self, codes: Tensor) -> Tensor:
         """Codes (B, n) -> their code vectors (B, n, hidden), in float32 also under autocast."""

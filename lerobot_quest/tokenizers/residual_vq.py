@@ -200,18 +200,19 @@ class ResidualVQTokenizer(ActionTokenizer):
             return self.rvq(latents.float(), mask=mask, freeze_codebook=freeze)
 
     def decode_latents(self, latents: Tensor) -> Tensor:
-        """(B, n_blocks, latent) -> normalised actions (B, chunk, A)."""
-        return self.decoder(latents).reshape(latents.shape[0], self.chunk_size, self.action_dim)
+        """(B, n, latent) latents of the first n blocks -> normalised actions (B, n * block_size, A)."""
+        return self.decoder(latents).reshape(latents.shape[0], -1, self.action_dim)
 
     def codes_to_latents(self, codes: Tensor) -> Tensor:
-        """(B, tokens_per_chunk) codes -> (B, n_blocks, latent) sums of their code vectors."""
-        if codes.dim() != 2 or codes.shape[1] != self.tokens_per_chunk:
-            raise ValueError(f"rvq tokenizer decodes codes of shape (B, {self.tokens_per_chunk}), "
-                             f"got {tuple(codes.shape)}")
+        """(B, n * num_quantizers) codes of the first n blocks -> (B, n, latent) sums of their code vectors."""
+        q = self.config.num_quantizers
+        if codes.dim() != 2 or codes.shape[1] % q or not 0 < codes.shape[1] <= self.tokens_per_chunk:
+            raise ValueError(f"rvq tokenizer: codes of leading blocks have shape (B, n * {q}) with n <= "
+                             f"{self.n_blocks}, got {tuple(codes.shape)}")
         if codes.numel() and (int(codes.min()) < 0 or int(codes.max()) >= self.codebook_size):
             raise ValueError(f"codes must lie in [0, {self.codebook_size}), got values in "
                              f"[{int(codes.min())}, {int(codes.max())}]")
-        indices = codes.view(codes.shape[0], self.n_blocks, self.config.num_quantizers)
+        indices = codes.view(codes.shape[0], -1, q)
         with full_precision(codes):
             return self.rvq.get_output_from_indices(indices)
 
@@ -224,8 +225,14 @@ class ResidualVQTokenizer(ActionTokenizer):
     def quantized(self, actions: Tensor) -> Tensor:
         return self._quantize(self._latents(actions), freeze=True)[0]
 
-    def decode(self, codes: Tensor) -> Tensor:
-        return self.unnormalize(self.decode_latents(self.codes_to_latents(codes)).float())
+    def prefix_codes(self, n_steps: int) -> int:
+        """Blocks are decoded independently: a prefix needs the codes of the blocks it overlaps."""
+        super().prefix_codes(n_steps)
+        return -(-n_steps // self.block_size) * self.config.num_quantizers
+
+    def decode(self, codes: Tensor, n_steps: int | None = None) -> Tensor:
+        actions = self.decode_latents(self.codes_to_latents(self.codes_to_decode(codes, n_steps)))
+        return self.unnormalize(actions[:, :n_steps].float())
 
     def compute_loss(self, actions: Tensor, action_is_pad: Tensor | None = None) -> tuple[Tensor, dict[str, float]]:
         """L1 reconstruction (normalised units) x recon_loss_weight + commitment; the EMA codebook updates and

@@ -48,17 +48,20 @@ class SkillPrior(nn.Module):
         return self.head(h[:, self.context_len:])
 
     @torch.no_grad()
-    def sample(self, context: Tensor, top_k: int, temperature: float) -> Tensor:
+    def sample(self, context: Tensor, top_k: int, temperature: float, n_codes: int | None = None) -> Tensor:
+        """The first `n_codes` (all by default) codes (B, n_codes); later codes never influence earlier ones, so
+        a shorter sample is exactly the prefix of a full one drawn with the same random state."""
+        n_codes = self.n_codes if n_codes is None else n_codes
         caches = KVCaches.empty(len(self.transformer.blocks))
         x = torch.cat([context, self._start(context.shape[0])], dim=1)
         h = self.transformer(x + self.position[:, : x.shape[1]], caches=caches)[:, -1]
         codes = []
-        for i in range(self.n_codes):
+        for i in range(n_codes):
             logits = self.head(h) / temperature
             values, indices = logits.topk(min(top_k, self.codebook_size), dim=-1)
             choice = torch.multinomial(values.float().softmax(dim=-1), 1)
             codes.append(indices.gather(-1, choice))
-            if i + 1 < self.n_codes:
+            if i + 1 < n_codes:
                 position = self.context_len + 1 + i
                 x = self.code_embedding(codes[-1]) + self.position[:, position: position + 1]
                 h = self.transformer(x, caches=caches)[:, -1]
@@ -163,11 +166,13 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
         self._action_queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
 
     @torch.no_grad()
-    def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
-        """Sample a full chunk (B, chunk_size, action_dim) from observations with a time axis."""
+    def predict_action_chunk(self, batch: dict[str, Tensor], n_steps: int | None = None, **kwargs) -> Tensor:
+        """Sample a chunk (B, chunk_size, action_dim) from observations with a time axis; with `n_steps`, only its
+        first n_steps actions, predicting only the codes those depend on (the same actions, for less work)."""
         check_finite(batch, self.observation_encoder.keys)
-        codes = self.prior.sample(self._context(batch), self.config.top_k, self.config.temperature)
-        return self.tokenizer.decode(codes)
+        n_codes = None if n_steps is None else self.tokenizer.prefix_codes(n_steps)
+        codes = self.prior.sample(self._context(batch), self.config.top_k, self.config.temperature, n_codes)
+        return self.tokenizer.decode(codes, n_steps)
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
@@ -180,7 +185,7 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
             stacked = {key: torch.stack(list(queue), dim=1) for key, queue in self._queues.items()}
             if "task" in batch:
                 stacked["task"] = batch["task"]
-            chunk = self.predict_action_chunk(stacked)[:, : self.config.n_action_steps]
+            chunk = self.predict_action_chunk(stacked, n_steps=self.config.n_action_steps)
             self._action_queue.extend(chunk.transpose(0, 1))
         return self._action_queue.popleft()
 
