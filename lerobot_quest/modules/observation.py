@@ -65,6 +65,8 @@ class RgbEncoder(nn.Module):
     def forward(self, images: Tensor) -> Tensor:  # (B, C, H, W) in [0, 1] -> (B, feature_dim)
         if self.training and self.random_shift > 0:
             images = self._shift(images)
+        # Channels-last lets oneDNN run the stem and max-pool without layout round trips (~30 % faster on CPU).
+        images = images.contiguous(memory_format=torch.channels_last)
         return self.out(self.pool(self.trunk(images)))
 
 

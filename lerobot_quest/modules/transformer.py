@@ -32,21 +32,25 @@ def causal_mask(n_queries: int, n_keys: int, device: torch.device | None = None)
 
 @dataclass
 class KVCache:
-    """Keys and values a self-attention layer has already computed, shape (B, heads, length, head_dim)."""
+    """Keys and values a self-attention layer has already computed, (B, heads, length, head_dim) views of buffers
+    sized for the whole sequence on first use, so each new token is written in place, not concatenated."""
 
+    capacity: int
     keys: Tensor | None = None
     values: Tensor | None = None
-
-    @property
-    def length(self) -> int:
-        return 0 if self.keys is None else self.keys.shape[2]
+    length: int = 0
 
     def append(self, keys: Tensor, values: Tensor) -> tuple[Tensor, Tensor]:
-        if self.keys is not None:
-            keys = torch.cat([self.keys, keys], dim=2)
-            values = torch.cat([self.values, values], dim=2)
-        self.keys, self.values = keys, values
-        return keys, values
+        end = self.length + keys.shape[2]
+        if end > self.capacity:
+            raise ValueError(f"KV cache holds {self.capacity} positions, {end} were appended")
+        if self.keys is None:
+            shape = (*keys.shape[:2], self.capacity, keys.shape[3])
+            self.keys, self.values = keys.new_empty(shape), values.new_empty(shape)
+        self.keys[:, :, self.length: end] = keys
+        self.values[:, :, self.length: end] = values
+        self.length = end
+        return self.keys[:, :, :end], self.values[:, :, :end]
 
 
 @dataclass
@@ -56,8 +60,8 @@ class KVCaches:
     layers: list[KVCache] = field(default_factory=list)
 
     @classmethod
-    def empty(cls, n_layers: int) -> KVCaches:
-        return cls([KVCache() for _ in range(n_layers)])
+    def empty(cls, n_layers: int, capacity: int) -> KVCaches:
+        return cls([KVCache(capacity) for _ in range(n_layers)])
 
     @property
     def length(self) -> int:

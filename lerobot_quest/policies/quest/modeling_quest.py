@@ -52,8 +52,8 @@ class SkillPrior(nn.Module):
         """The first `n_codes` (all by default) codes (B, n_codes); later codes never influence earlier ones, so
         a shorter sample is exactly the prefix of a full one drawn with the same random state."""
         n_codes = self.n_codes if n_codes is None else n_codes
-        caches = KVCaches.empty(len(self.transformer.blocks))
         x = torch.cat([context, self._start(context.shape[0])], dim=1)
+        caches = KVCaches.empty(len(self.transformer.blocks), x.shape[1] + n_codes - 1)
         h = self.transformer(x + self.position[:, : x.shape[1]], caches=caches)[:, -1]
         codes = []
         for i in range(n_codes):
