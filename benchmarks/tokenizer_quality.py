@@ -2,7 +2,7 @@
 
 Every tokenizer is trained with `lerobot_quest.tokenizers.training.train_tokenizer` (what
 `lerobot-quest-tokenizer train` runs) on the same MetaWorld scripted demonstrations, with the same steps,
-batch size and held-out episodes. The first three share QueST's chunk of 32 actions and a vocabulary of about
+batch size and held-out episodes. The first four share QueST's chunk of 32 actions and a vocabulary of about
 1000 codes; the last two repeat VQ-BeT's own setting (chunk 5, 2 layers of 16 codes) with and without our
 dead-code remedies (k-means initialisation + revival).
 
@@ -49,10 +49,13 @@ MODES = {"quick": Mode(demos=20, steps=1500, batch_size=128, fsq_width=64, fsq_l
 def tokenizers(mode: Mode) -> dict[str, ActionTokenizerConfig]:
     encoder_layers, decoder_layers = mode.fsq_layers
     vqbet = dict(chunk_size=5, num_quantizers=2, codebook_size=16)
+    fsq = dict(chunk_size=32, downsample_factor=4, fsq_levels=[8, 5, 5, 5], hidden_dim=mode.fsq_width,
+               encoder_layers=encoder_layers, decoder_layers=decoder_layers)
     return {
-        "fsq [8,5,5,5], 8 tokens": FSQTokenizerConfig(chunk_size=32, downsample_factor=4, fsq_levels=[8, 5, 5, 5],
-                                                       hidden_dim=mode.fsq_width, encoder_layers=encoder_layers,
-                                                       decoder_layers=decoder_layers),
+        "fsq [8,5,5,5], 8 tokens": FSQTokenizerConfig(**fsq),
+        # QueST replanning after 8 of 32 actions then needs only the first 2 codes (see BENCHMARKS.md, speed).
+        "fsq [8,5,5,5], 8 tokens, block-causal decoder": FSQTokenizerConfig(**fsq,
+                                                                             decoder_cross_attention="block_causal"),
         "rvq 1x1024, blocks of 4, 8 tokens": ResidualVQTokenizerConfig(chunk_size=32, block_size=4,
                                                                       num_quantizers=1, codebook_size=1024),
         "rvq 2x32, whole chunk, 2 tokens": ResidualVQTokenizerConfig(chunk_size=32, num_quantizers=2,
