@@ -42,6 +42,7 @@ from lerobot_quest.policies.quest.configuration_quest import QuestConfig
 from lerobot_quest.policies.quest.modeling_quest import QuestPolicy
 from lerobot_quest.policies.quest_vqbet.configuration_quest_vqbet import QuestVQBeTConfig
 from lerobot_quest.policies.quest_vqbet.modeling_quest_vqbet import QuestVQBeTPolicy
+from lerobot_quest.tokenizers import FSQTokenizerConfig
 
 SEED = 0
 BATCH_SIZE = 64
@@ -90,6 +91,14 @@ SETTINGS = {
 
 def _quest(setting: Setting) -> PreTrainedPolicy:
     return QuestPolicy(_with_features(QuestConfig(task_encoder="none", device="cpu"), setting), dataset_meta=None)
+
+
+def _quest_block_causal(setting: Setting) -> PreTrainedPolicy:
+    """quest whose decoded actions attend only to the codes of their own and earlier blocks: replanning after
+    8 of 32 actions then samples 2 of the 8 codes."""
+    config = QuestConfig(task_encoder="none", device="cpu",
+                         tokenizer=FSQTokenizerConfig(decoder_cross_attention="block_causal"))
+    return QuestPolicy(_with_features(config, setting), dataset_meta=None)
 
 
 def _quest_vqbet(setting: Setting) -> PreTrainedPolicy:
@@ -153,6 +162,8 @@ class PolicySpec:
 
 POLICIES = {
     "quest": PolicySpec(_quest, _quest_stage2, lambda p: p._action_queue, ("state", "image", "2 cams 128")),
+    "quest_block_causal": PolicySpec(_quest_block_causal, _quest_stage2, lambda p: p._action_queue,
+                                     ("state", "image", "2 cams 128")),
     "quest_vqbet": PolicySpec(_quest_vqbet, _quest_stage2, lambda p: p._action_queue,
                               ("state", "image", "2 cams 128")),
     "vqbet": PolicySpec(_vqbet, _vqbet_stage2, lambda p: p._queues[ACTION], ("state", "image"),
@@ -332,7 +343,9 @@ def markdown(meta: dict[str, object], rows: list[Row]) -> str:
         f"{meta['batch_size']}, median of {meta['train_timed_steps']} steps after "
         f"{meta['train_warmup_steps']} warm-up. Stage 1 trains the action tokenizer (quest: FSQ autoencoder, "
         "quest_vqbet and vqbet: residual VQ-VAE), stage 2 the policy (quest: GPT prior, quest_vqbet and vqbet: GPT + "
-        "heads; quest_vqbet replans every step and so every call is a replanning call). select_action: "
+        "heads; quest_vqbet replans every step and so every call is a replanning call). quest_block_causal: quest "
+        "with `--policy.tokenizer.decoder_cross_attention=block_causal`, whose replanning samples only the 2 codes "
+        "the 8 executed actions depend on (quest: all 8). select_action: "
         f"batch 1, {meta['select_action_calls']} calls after `reset()`; replanning calls are those that find "
         "the action queue empty.",
         "",

@@ -18,20 +18,19 @@ Timestep 0.02 s x frame_skip 5 = 0.1 s per step: `ANT_FPS` = 10.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import mujoco
 import numpy as np
-from gymnasium import spaces
 from gymnasium.envs.mujoco.ant_v5 import AntEnv
-from lerobot.configs.types import PolicyFeature
 from lerobot.envs.configs import EnvConfig
 
-from lerobot_quest.envs.multigoal import (FEATURES_MAP, GOAL_COLOURS, GoalProgress, add_goal_markers, add_walls,
-                                          check_obs_type, env_policy_features, fast_render_settings, image_feature,
-                                          make_vector_env, points_within)
+from lerobot_quest.envs.multigoal import (GOAL_COLOURS, GoalProgress, MultiGoalEnvConfig, add_goal_markers, add_walls,
+                                          check_obs_type, fast_render_settings, goal_dataset_features,
+                                          goal_observation_space, points_within)
 
 ANT_FPS = 10
 ANT_GOALS = ((0.0, 0.0), (16.0, 0.0), (0.0, 16.0), (16.0, 16.0))
@@ -60,15 +59,7 @@ ANT_WALL_CENTRES = [(x, y) for x in (-8, 0, 8, 16, 24) for y in (-8, 0, 8, 16, 2
 
 def ant_features(obs_type: str = "state", image_size: int = 64) -> dict:
     """LeRobotDataset features of a multimodal-Ant dataset (`obs_type` "state" or "pixels_state")."""
-    check_obs_type(obs_type)
-    features = {
-        "observation.state": {"dtype": "float32", "shape": (ANT_STATE_DIM,), "names": ANT_STATE_NAMES},
-        "observation.environment_state": {"dtype": "float32", "shape": (len(ANT_GOALS),), "names": ANT_GOAL_NAMES},
-        "action": {"dtype": "float32", "shape": (ANT_ACTION_DIM,), "names": ANT_ACTUATORS},
-    }
-    if obs_type == "pixels_state":
-        features["observation.image"] = image_feature(image_size)
-    return features
+    return goal_dataset_features(ANT_STATE_NAMES, ANT_GOAL_NAMES, ANT_ACTUATORS, obs_type, image_size)
 
 
 class MultimodalAntEnv(AntEnv):
@@ -92,13 +83,7 @@ class MultimodalAntEnv(AntEnv):
         self.goals = np.array(ANT_GOALS)
         self.progress = GoalProgress(len(ANT_GOALS))
         self._steps = 0
-        spaces_dict = {
-            "agent_pos": spaces.Box(-np.inf, np.inf, (ANT_STATE_DIM,), np.float64),
-            "environment_state": spaces.Box(0.0, 1.0, (len(ANT_GOALS),), np.float64),
-        }
-        if obs_type == "pixels_state":
-            spaces_dict["pixels"] = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
-        self.observation_space = spaces.Dict(spaces_dict)
+        self.observation_space = goal_observation_space(ANT_STATE_DIM, len(ANT_GOALS), obs_type, image_size)
 
     def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
         """Gymnasium's ant.xml with the authors' physics (timestep 0.02, direct +-30 torques, softer contacts),
@@ -156,26 +141,13 @@ class MultimodalAntEnv(AntEnv):
 
 @EnvConfig.register_subclass("ant_multimodal")
 @dataclass
-class AntMultimodalEnvConfig(EnvConfig):
+class AntMultimodalEnvConfig(MultiGoalEnvConfig):
+    env_class: ClassVar[Callable[..., gym.Env]] = MultimodalAntEnv
+    action_dim: ClassVar[int] = ANT_ACTION_DIM
+    state_dim: ClassVar[int] = ANT_STATE_DIM
+    n_goals: ClassVar[int] = len(ANT_GOALS)
+
     task: str = "ant_multimodal"
     fps: int = ANT_FPS
-    # Steps (0.1 s each) before an episode is cut off; VQ-BeT evaluates 1200.
+    # VQ-BeT evaluates 1200 steps.
     episode_length: int = ANT_EPISODE_LENGTH
-    # "state": agent_pos + environment_state (goals reached); "pixels_state": also a top-down camera image.
-    obs_type: str = "state"
-    # Size of the rendered frames (eval videos, and the camera with obs_type: pixels_state).
-    image_size: int = 64
-    features: dict[str, PolicyFeature] = field(default_factory=dict)
-    features_map: dict[str, str] = field(default_factory=lambda: dict(FEATURES_MAP))
-
-    def __post_init__(self) -> None:
-        self.features = env_policy_features(ANT_ACTION_DIM, ANT_STATE_DIM, len(ANT_GOALS), self.obs_type,
-                                            self.image_size)
-
-    @property
-    def gym_kwargs(self) -> dict:
-        return {"obs_type": self.obs_type, "episode_length": self.episode_length, "image_size": self.image_size}
-
-    def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
-        return {"ant_multimodal": {0: make_vector_env(lambda: MultimodalAntEnv(**self.gym_kwargs), n_envs,
-                                                      use_async_envs)}}

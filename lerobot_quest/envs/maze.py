@@ -15,21 +15,21 @@ One control step holds the action for `MAZE_FRAME_SKIP` physics steps: 0.1 s, `M
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
-from lerobot.configs.types import PolicyFeature
 from lerobot.envs.configs import EnvConfig
 
-from lerobot_quest.envs.multigoal import (FEATURES_MAP, GOAL_COLOURS, GoalProgress, add_goal_markers, add_walls,
-                                          check_obs_type, env_policy_features, fast_render_settings, image_feature,
-                                          import_gymnasium_robotics, make_vector_env, points_within)
+from lerobot_quest.envs.multigoal import (GOAL_COLOURS, GoalProgress, MultiGoalEnvConfig, add_goal_markers, add_walls,
+                                          check_obs_type, fast_render_settings, goal_dataset_features,
+                                          goal_observation_space, import_gymnasium_robotics, points_within)
 
 MAZE_FRAME_SKIP = 10
 MAZE_FPS = 10
@@ -47,15 +47,7 @@ DEFAULT_EPISODE_LENGTH = 100
 
 def maze_features(obs_type: str = "state", image_size: int = 64) -> dict:
     """LeRobotDataset features of a maze dataset (`obs_type` "state" or "pixels_state")."""
-    check_obs_type(obs_type)
-    features = {
-        "observation.state": {"dtype": "float32", "shape": (MAZE_STATE_DIM,), "names": ["x", "y", "vx", "vy"]},
-        "observation.environment_state": {"dtype": "float32", "shape": (len(MAZE_GOALS),), "names": MAZE_GOAL_NAMES},
-        "action": {"dtype": "float32", "shape": (MAZE_ACTION_DIM,), "names": ["fx", "fy"]},
-    }
-    if obs_type == "pixels_state":
-        features["observation.image"] = image_feature(image_size)
-    return features
+    return goal_dataset_features(["x", "y", "vx", "vy"], MAZE_GOAL_NAMES, ["fx", "fy"], obs_type, image_size)
 
 
 class _PointMass(MujocoEnv):
@@ -111,13 +103,7 @@ class FourGoalMazeEnv(gym.Env):
         self.goals = np.array(MAZE_GOALS)
         self.progress = GoalProgress(len(MAZE_GOALS))
         self._steps = 0
-        spaces_dict = {
-            "agent_pos": spaces.Box(-np.inf, np.inf, (MAZE_STATE_DIM,), np.float64),
-            "environment_state": spaces.Box(0.0, 1.0, (len(MAZE_GOALS),), np.float64),
-        }
-        if obs_type == "pixels_state":
-            spaces_dict["pixels"] = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
-        self.observation_space = spaces.Dict(spaces_dict)
+        self.observation_space = goal_observation_space(MAZE_STATE_DIM, len(MAZE_GOALS), obs_type, image_size)
         self.action_space = spaces.Box(-1.0, 1.0, (MAZE_ACTION_DIM,), np.float32)
 
     def _observation(self) -> dict[str, np.ndarray]:
@@ -162,25 +148,13 @@ class FourGoalMazeEnv(gym.Env):
 
 @EnvConfig.register_subclass("maze")
 @dataclass
-class MazeEnvConfig(EnvConfig):
+class MazeEnvConfig(MultiGoalEnvConfig):
+    env_class: ClassVar[Callable[..., gym.Env]] = FourGoalMazeEnv
+    action_dim: ClassVar[int] = MAZE_ACTION_DIM
+    state_dim: ClassVar[int] = MAZE_STATE_DIM
+    n_goals: ClassVar[int] = len(MAZE_GOALS)
+
     task: str = "four_goal_maze"
     fps: int = MAZE_FPS
-    # Steps (0.1 s each) before an episode is cut off; the expert needs about 30.
+    # The expert needs about 30 steps.
     episode_length: int = DEFAULT_EPISODE_LENGTH
-    # "state": agent_pos + environment_state (goals reached); "pixels_state": also a top-down camera image.
-    obs_type: str = "state"
-    # Size of the rendered frames (eval videos, and the camera with obs_type: pixels_state).
-    image_size: int = 64
-    features: dict[str, PolicyFeature] = field(default_factory=dict)
-    features_map: dict[str, str] = field(default_factory=lambda: dict(FEATURES_MAP))
-
-    def __post_init__(self) -> None:
-        self.features = env_policy_features(MAZE_ACTION_DIM, MAZE_STATE_DIM, len(MAZE_GOALS), self.obs_type,
-                                            self.image_size)
-
-    @property
-    def gym_kwargs(self) -> dict:
-        return {"obs_type": self.obs_type, "episode_length": self.episode_length, "image_size": self.image_size}
-
-    def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
-        return {"maze": {0: make_vector_env(lambda: FourGoalMazeEnv(**self.gym_kwargs), n_envs, use_async_envs)}}

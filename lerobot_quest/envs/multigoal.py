@@ -12,12 +12,16 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable, Hashable, Iterable, Sequence
+from dataclasses import dataclass, field
 from types import ModuleType
+from typing import ClassVar
 
 import gymnasium as gym
 import mujoco
 import numpy as np
+from gymnasium import spaces
 from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE
 
 # "state": proprioception and goal flags only; "pixels_state": also a camera image (`observation.image`).
@@ -156,3 +160,57 @@ def env_policy_features(action_dim: int, state_dim: int, n_goals: int, obs_type:
     if check_obs_type(obs_type) == "pixels_state":
         features["pixels"] = PolicyFeature(type=FeatureType.VISUAL, shape=(image_size, image_size, 3))
     return features
+
+
+def goal_observation_space(state_dim: int, n_goals: int, obs_type: str, image_size: int) -> spaces.Dict:
+    """agent_pos, the reached-goal flags (environment_state) and, with `pixels_state`, the camera."""
+    spaces_dict = {
+        "agent_pos": spaces.Box(-np.inf, np.inf, (state_dim,), np.float64),
+        "environment_state": spaces.Box(0.0, 1.0, (n_goals,), np.float64),
+    }
+    if check_obs_type(obs_type) == "pixels_state":
+        spaces_dict["pixels"] = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+    return spaces.Dict(spaces_dict)
+
+
+def goal_dataset_features(state_names: Sequence[str], goal_names: Sequence[str], action_names: Sequence[str],
+                          obs_type: str = "state", image_size: int = 64) -> dict:
+    """LeRobotDataset features of a goal-visiting env's recordings (`obs_type` "state" or "pixels_state")."""
+    features = {
+        "observation.state": {"dtype": "float32", "shape": (len(state_names),), "names": list(state_names)},
+        "observation.environment_state": {"dtype": "float32", "shape": (len(goal_names),), "names": list(goal_names)},
+        "action": {"dtype": "float32", "shape": (len(action_names),), "names": list(action_names)},
+    }
+    if check_obs_type(obs_type) == "pixels_state":
+        features["observation.image"] = image_feature(image_size)
+    return features
+
+
+@dataclass
+class MultiGoalEnvConfig(EnvConfig):
+    """What `--env.type=ant_multimodal` and `--env.type=maze` share; each subclass names its env and sizes."""
+
+    env_class: ClassVar[Callable[..., gym.Env]]
+    action_dim: ClassVar[int]
+    state_dim: ClassVar[int]
+    n_goals: ClassVar[int]
+
+    # Steps (0.1 s each) before an episode is cut off.
+    episode_length: int = 100
+    # "state": agent_pos + environment_state (goals reached); "pixels_state": also a top-down camera image.
+    obs_type: str = "state"
+    # Size of the rendered frames (eval videos, and the camera with obs_type: pixels_state).
+    image_size: int = 64
+    features: dict[str, PolicyFeature] = field(default_factory=dict)
+    features_map: dict[str, str] = field(default_factory=lambda: dict(FEATURES_MAP))
+
+    def __post_init__(self) -> None:
+        self.features = env_policy_features(self.action_dim, self.state_dim, self.n_goals, self.obs_type,
+                                            self.image_size)
+
+    @property
+    def gym_kwargs(self) -> dict:
+        return {"obs_type": self.obs_type, "episode_length": self.episode_length, "image_size": self.image_size}
+
+    def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
+        return {self.type: {0: make_vector_env(lambda: self.env_class(**self.gym_kwargs), n_envs, use_async_envs)}}

@@ -45,7 +45,6 @@ from __future__ import annotations
 import inspect
 from dataclasses import dataclass
 
-import torch
 from torch import Tensor, nn
 from vector_quantize_pytorch import ResidualVQ
 
