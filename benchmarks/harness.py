@@ -37,9 +37,21 @@ DIFFUSION_CPU_ARGS = ("--policy.down_dims=[128,256,512]", "--policy.noise_schedu
 _LOG_LINE = re.compile(r"step:(?P<step>\S+) .*?loss:(?P<loss>\S+) .*?updt_s:(?P<updt>\S+) data_s:(?P<data>\S+)")
 
 
+# Variants of a peer for ablations (`--peers quest_block_causal`): name -> (peer, extra lerobot-train flags).
+VARIANTS = {"quest_block_causal": ("quest", ("--policy.tokenizer.decoder_cross_attention=block_causal",))}
+
+
+def base_peer(name: str) -> str:
+    """The peer a variant is built on (a peer is its own base)."""
+    return VARIANTS[name][0] if name in VARIANTS else name
+
+
 def peer_args(name: str, tokenizer_steps: int, quest_preset: str = "quest_cpu.yaml",
               diffusion_args: tuple[str, ...] = ()) -> list[str]:
     """lerobot-train policy flags of one peer; the two-stage ones spend `tokenizer_steps` on the tokenizer."""
+    if name in VARIANTS:
+        base, flags = VARIANTS[name]
+        return [*peer_args(base, tokenizer_steps, quest_preset, diffusion_args), *flags]
     if name == "quest":
         return [f"--policy=include {CONFIGS / 'policy' / quest_preset}", f"--policy.tokenizer_steps={tokenizer_steps}"]
     if name == "quest_vqbet":

@@ -62,10 +62,12 @@ MODES = {
 
 def finetune_args(name: str, checkpoint: Path) -> list[str]:
     # QueST fine-tunes its decoder with the L1 loss on decoded predicted codes (paper Eq. 7); the others as LeRobot does.
-    return [f"--policy.path={checkpoint}", *(["--policy.decoder_l1_weight=10"] if name == "quest" else [])]
+    quest = harness.base_peer(name) == "quest"
+    return [f"--policy.path={checkpoint}", *(["--policy.decoder_l1_weight=10"] if quest else [])]
 
 
 PEERS = ("quest", "quest_vqbet", "diffusion")
+ABLATIONS = tuple(harness.VARIANTS)  # run only when asked for with --peers
 
 
 def record(tasks: tuple[str, ...], episodes: int, root: Path, seed: int) -> Path:
@@ -154,7 +156,7 @@ def plot(mode: Mode, results: dict, path: Path) -> None:
 
 def main() -> None:
     parser = harness.mode_parser(__doc__, MODES)
-    parser.add_argument("--peers", nargs="+", choices=PEERS, default=list(PEERS))
+    parser.add_argument("--peers", nargs="+", choices=PEERS + ABLATIONS, default=list(PEERS))
     parser.add_argument("--tasks", nargs="+", help="training tasks (overrides the mode's)")
     parser.add_argument("--held-out", nargs="+", help="few-shot tasks (overrides the mode's)")
     parser.add_argument("--work-dir", type=Path, help="keep datasets and checkpoints here (default: a temp dir)")
