@@ -5,8 +5,8 @@ holds a few observation frames and a long action sequence per sample, and each p
 its config's `observation_delta_indices` / `action_delta_indices` ask for. A training step is what
 `lerobot-train` does (forward, backward, gradient clipping, the policy's preset optimizer step, `update()`),
 at batch 64; its time is the median over the timed steps after warm-up. `select_action` runs in eval mode at
-batch 1 on single-step observations (as `lerobot-eval` feeds them), right after `policy.reset()`; calls that
-find the action queue empty (the replanning calls) are also reported apart from the others.
+batch 1 on single-step observations under `torch.inference_mode()` (as `lerobot-eval` feeds them), right after
+`policy.reset()`; calls that find the action queue empty (the replanning calls) are also reported apart.
 
     .venv/bin/python benchmarks/speed.py                  # quick mode (default)
     .venv/bin/python benchmarks/speed.py --full --policies quest vqbet
@@ -249,17 +249,20 @@ class Latency:
 
 def time_select_action(policy: PreTrainedPolicy, observations: list[dict[str, Tensor]],
                        action_queue: Callable[[PreTrainedPolicy], deque]) -> Latency:
-    """Per-call `select_action` latency after `reset()`, split by whether the call replanned."""
+    """Per-call `select_action` latency after `reset()`, split by whether the call replanned; under
+    `torch.inference_mode()`, as lerobot-eval's rollout calls it."""
     policy.eval()
     policy.reset()
-    for obs in observations[:SELECT_WARMUP_CALLS]:
-        policy.select_action(dict(obs))
+    with torch.inference_mode():
+        for obs in observations[:SELECT_WARMUP_CALLS]:
+            policy.select_action(dict(obs))
     policy.reset()
     all_ms, replan_ms, queued_ms = [], [], []
     for obs in observations:
         replanning = len(action_queue(policy)) == 0
         start = time.perf_counter()
-        policy.select_action(dict(obs))
+        with torch.inference_mode():
+            policy.select_action(dict(obs))
         elapsed = 1000 * (time.perf_counter() - start)
         all_ms.append(elapsed)
         (replan_ms if replanning else queued_ms).append(elapsed)
