@@ -36,7 +36,7 @@ def test_metaworld_benchmark_smoke(tmp_path):
 
 def test_tokenizer_benchmark_smoke(tmp_path):
     rows = _run("tokenizer_quality.py", tmp_path, "--tasks", "reach-v3", "--demos", "2", "--steps", "2")["rows"]
-    assert len(rows) == 5 and all(0 < row["codebook_usage"] <= 1 for row in rows.values())
+    assert len(rows) == 6 and all(0 < row["codebook_usage"] <= 1 for row in rows.values())
 
 
 def test_vqbet_comparison_smoke(tmp_path):
