@@ -14,6 +14,9 @@ tokenizer:
   encoder_layers: 1
   decoder_layers: 2
   dropout: 0.1
+  # Decoded actions attend only to the codes of their own and earlier blocks (the paper: all codes): replanning
+  # after 8 of 16 actions samples 4 of the 8 codes; reconstructs and succeeds as well (BENCHMARKS.md).
+  decoder_cross_attention: block_causal
 tokenizer_steps: 1500
 embed_dim: 128
 n_layers: 3
