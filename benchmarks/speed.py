@@ -1,8 +1,9 @@
 """CPU speed benchmark: training-step time and `select_action` latency of quest, quest_vqbet, vqbet, diffusion.
 
-Every policy runs at its default (paper) sizes on the same seeded synthetic data: one base tensor per feature
-holds a few observation frames and a long action sequence per sample, and each policy's batch takes the frames
-its config's `observation_delta_indices` / `action_delta_indices` ask for. A training step is what
+Every policy runs at its default (paper) sizes (quest_cpu: QueST's CPU preset) on the same seeded synthetic
+data: one base tensor per feature holds a few observation frames and a long action sequence per sample, and
+each policy's batch takes the frames its config's `observation_delta_indices` / `action_delta_indices` ask
+for. A training step is what
 `lerobot-train` does (forward, backward, gradient clipping, the policy's preset optimizer step, `update()`),
 at batch 64; its time is the median over the timed steps after warm-up. `select_action` runs in eval mode at
 batch 1 on single-step observations under `torch.inference_mode()` (as `lerobot-eval` feeds them), right after
@@ -27,8 +28,10 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import draccus
 import harness
 import torch
+import yaml
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
@@ -101,6 +104,14 @@ def _quest_block_causal(setting: Setting) -> PreTrainedPolicy:
     return QuestPolicy(_with_features(config, setting), dataset_meta=None)
 
 
+def _quest_cpu(setting: Setting) -> PreTrainedPolicy:
+    """quest with the CPU preset `configs/policy/quest_cpu.yaml` (not paper sizes)."""
+    raw = yaml.safe_load((harness.CONFIGS / "policy" / "quest_cpu.yaml").read_text())
+    config = draccus.decode(PreTrainedConfig, raw)
+    config.task_encoder = "none"
+    return QuestPolicy(_with_features(config, setting), dataset_meta=None)
+
+
 def _quest_vqbet(setting: Setting) -> PreTrainedPolicy:
     return QuestVQBeTPolicy(_with_features(QuestVQBeTConfig(device="cpu"), setting), dataset_meta=None)
 
@@ -164,6 +175,7 @@ POLICIES = {
     "quest": PolicySpec(_quest, _quest_stage2, lambda p: p._action_queue, ("state", "image", "2 cams 128")),
     "quest_block_causal": PolicySpec(_quest_block_causal, _quest_stage2, lambda p: p._action_queue,
                                      ("state", "image", "2 cams 128")),
+    "quest_cpu": PolicySpec(_quest_cpu, _quest_stage2, lambda p: p._action_queue, ("state", "image", "2 cams 128")),
     "quest_vqbet": PolicySpec(_quest_vqbet, _quest_stage2, lambda p: p._action_queue,
                               ("state", "image", "2 cams 128")),
     "vqbet": PolicySpec(_vqbet, _vqbet_stage2, lambda p: p._queues[ACTION], ("state", "image"),
@@ -348,7 +360,8 @@ def markdown(meta: dict[str, object], rows: list[Row]) -> str:
         "quest_vqbet and vqbet: residual VQ-VAE), stage 2 the policy (quest: GPT prior, quest_vqbet and vqbet: GPT + "
         "heads; quest_vqbet replans every step and so every call is a replanning call). quest_block_causal: quest "
         "with `--policy.tokenizer.decoder_cross_attention=block_causal`, whose replanning samples only the 2 codes "
-        "the 8 executed actions depend on (quest: all 8). select_action: "
+        "the 8 executed actions depend on (quest: all 8). quest_cpu: the CPU preset `configs/policy/quest_cpu.yaml` "
+        "(3x128 prior, 64-wide block-causal FSQ, chunk 16), not paper sizes. select_action: "
         f"batch 1, {meta['select_action_calls']} calls after `reset()`; replanning calls are those that find "
         "the action queue empty.",
         "",
