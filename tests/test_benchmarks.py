@@ -11,11 +11,12 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
 def test_speed_benchmark_smoke(tmp_path):
-    subprocess.run([sys.executable, str(BENCHMARKS / "speed.py"), "--policies", "quest", "--settings", "state",
-                    "--warmup", "0", "--steps", "1", "--calls", "9", "--results-dir", str(tmp_path)],
+    subprocess.run([sys.executable, str(BENCHMARKS / "speed.py"), "--policies", "quest", "quest_cpu",
+                    "--settings", "state", "--warmup", "0", "--steps", "1", "--calls", "9",
+                    "--results-dir", str(tmp_path)],
                    check=True, capture_output=True, timeout=600)
     rows = json.loads((tmp_path / "speed.json").read_text())["rows"]
-    assert len(rows) == 1 and (tmp_path / "speed.md").is_file()
+    assert len(rows) == 2 and (tmp_path / "speed.md").is_file()
 
 
 def _run(script: str, tmp_path: Path, *args: str) -> dict:
