@@ -3,11 +3,11 @@
 Every policy runs at its default (paper) sizes (quest_cpu: QueST's CPU preset) on the same seeded synthetic
 data: one base tensor per feature holds a few observation frames and a long action sequence per sample, and
 each policy's batch takes the frames its config's `observation_delta_indices` / `action_delta_indices` ask
-for. A training step is what
-`lerobot-train` does (forward, backward, gradient clipping, the policy's preset optimizer step, `update()`),
-at batch 64; its time is the median over the timed steps after warm-up. `select_action` runs in eval mode at
-batch 1 on single-step observations under `torch.inference_mode()` (as `lerobot-eval` feeds them), right after
-`policy.reset()`; calls that find the action queue empty (the replanning calls) are also reported apart.
+for. A training step is what `lerobot-train` does (forward, backward, gradient clipping, the policy's preset
+optimizer step, `update()`), at batch 64; its time is the median over the timed steps after warm-up.
+`select_action` runs in eval mode at batch 1 on single-step observations under `torch.inference_mode()` (as
+`lerobot-eval` feeds them), right after `policy.reset()`; calls that find the action queue empty (the
+replanning calls) are also reported apart.
 
     .venv/bin/python benchmarks/speed.py                  # quick mode (default)
     .venv/bin/python benchmarks/speed.py --full --policies quest vqbet

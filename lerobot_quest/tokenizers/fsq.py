@@ -141,10 +141,10 @@ class FSQSkillTokenizer(ActionTokenizer):
     def prefix_codes(self, n_steps: int) -> int:
         """Self-attention over the decoded steps is causal, so a prefix needs all codes only when every step
         cross-attends to all of them ("full")."""
-        n_codes = super().prefix_codes(n_steps)
+        all_codes = super().prefix_codes(n_steps)  # checks n_steps
         if self.config.decoder_cross_attention == "block_causal":
             return -(-n_steps // self.config.downsample_factor)
-        return n_codes
+        return all_codes
 
     def decode_latents(self, codes: Tensor, n_steps: int | None = None) -> Tensor:
         """Normalised actions from quantised code vectors (B, n, hidden); `n_steps` < chunk_size decodes only

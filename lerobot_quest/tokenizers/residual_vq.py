@@ -226,7 +226,7 @@ class ResidualVQTokenizer(ActionTokenizer):
 
     def prefix_codes(self, n_steps: int) -> int:
         """Blocks are decoded independently: a prefix needs the codes of the blocks it overlaps."""
-        super().prefix_codes(n_steps)
+        super().prefix_codes(n_steps)  # checks n_steps
         return -(-n_steps // self.block_size) * self.config.num_quantizers
 
     def decode(self, codes: Tensor, n_steps: int | None = None) -> Tensor:
