@@ -24,6 +24,12 @@ class TwoStageCosineSchedulerConfig(LRSchedulerConfig):
     min_lr_ratio: float = 0.1
 
     def build(self, optimizer: Optimizer, num_training_steps: int) -> LambdaLR:
+        if self.stage1_steps > 0 and self.stage1_steps >= num_training_steps:
+            # lerobot-train builds the schedule with --steps: a run that ends inside stage 1 trains no prior.
+            raise ValueError(f"--policy.tokenizer_steps ({self.stage1_steps}) must be smaller than --steps "
+                             f"({num_training_steps}): the run would end before the prior (stage 2) trains a "
+                             f"single step. Raise --steps, lower --policy.tokenizer_steps, or train only a tokenizer "
+                             f"with lerobot-quest-tokenizer train")
         warmup = self.num_warmup_steps or 0
 
         def cosine(step: int, length: int) -> float:

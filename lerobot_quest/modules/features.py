@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
+
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -16,3 +19,39 @@ def check_finite(batch: dict[str, Tensor], keys: list[str]) -> None:
         value = batch.get(key)
         if isinstance(value, Tensor) and value.is_floating_point() and not torch.isfinite(value).all():
             raise ValueError(f"batch['{key}'] contains NaN or inf values")
+
+
+def check_finite_stats(stats: Mapping | None, keys: Iterable[str]) -> None:
+    """Refuse dataset statistics with NaN or inf for the features the policy reads or writes, naming the feature
+    and the statistic: one inf action in a dataset makes its max and mean inf (and its std NaN), and a policy
+    built on them emits NaN actions - whichever frames the training batches happen to sample."""
+    if not stats:
+        return
+    for key in keys:
+        for name, value in (stats.get(key) or {}).items():
+            array = np.asarray(value.detach().cpu() if isinstance(value, Tensor) else value)
+            if array.dtype.kind not in "fc":
+                continue
+            bad = np.flatnonzero(~np.isfinite(array.reshape(-1)))
+            if bad.size:
+                raise ValueError(
+                    f"the dataset statistics of {key!r} are not finite ({name}[{int(bad[0])}] = "
+                    f"{array.reshape(-1)[bad[0]]}): the dataset's {key!r} values contain NaN or inf. Clean the "
+                    f"dataset (or drop the episodes that hold them) and recompute its statistics")
+
+
+def check_shapes(batch: Mapping[str, Tensor], features: Mapping, keys: Iterable[str], lead: int,
+                 source: str = "the policy") -> None:
+    """Each `batch[key]` is `lead` batch/time axes followed by the shape the policy was built for; a mismatch
+    (another env's state size, another camera resolution) names the feature and both shapes."""
+    axes = {1: "(B, *shape)", 2: "(B, n_obs_steps, *shape)"}[lead]
+    for key in keys:
+        value = batch.get(key)
+        if not isinstance(value, Tensor):
+            continue
+        expected = tuple(features[key].shape)
+        if value.dim() != lead + len(expected) or tuple(value.shape[lead:]) != expected:
+            got = tuple(value.shape[lead:]) if value.dim() > lead else tuple(value.shape)
+            raise ValueError(f"{key!r} has shape {got} but {source} was trained on {expected} (batch shape "
+                             f"{tuple(value.shape)}, expected {axes}); give it the observations it was trained on "
+                             f"(same state size, same image size)")

@@ -5,6 +5,8 @@ Both map a list of task strings to one token each (B, 1, dim) and can grow when 
 
 from __future__ import annotations
 
+import logging
+
 import torch
 from torch import Tensor, nn
 
@@ -28,10 +30,16 @@ def embed_texts(model_name_or_path: str, texts: list[str]) -> Tensor:
 
 
 class _TaskConditioning(nn.Module):
+    """Without a task list (a policy built from its config alone, as LeRobot's helpers and tests do, with no
+    dataset metadata) it starts with no known task: the embedding holds one shared row that every task string
+    gets, and the first tasks it is extended with (fine-tuning on a dataset) take over that row."""
+
     def __init__(self, task_names: list[str]):
         super().__init__()
         if not task_names:
-            raise ValueError("task conditioning needs the dataset's task list (policy.task_names is empty)")
+            logging.getLogger(__name__).warning(
+                "task conditioning has no task list (policy built without dataset metadata and without "
+                "policy.task_names): every task string gets the same embedding")
         self.index = {name: i for i, name in enumerate(task_names)}
 
     def _ids(self, tasks: list[str], device: torch.device) -> Tensor:
@@ -52,10 +60,10 @@ class TaskEmbedding(_TaskConditioning):
 
     def __init__(self, task_names: list[str], dim: int):
         super().__init__(task_names)
-        self.embedding = nn.Embedding(len(task_names), dim)
+        self.embedding = nn.Embedding(max(1, len(task_names)), dim)
 
     def forward(self, tasks: list[str], device: torch.device) -> Tensor:  # -> (B, 1, dim)
-        if len(self.index) == 1:
+        if len(self.index) <= 1:
             # A single-task policy has nothing to condition on, and some envs (LeRobot's pusht) report no task
             # string at all: every input gets the one row.
             return self.embedding.weight[:1].expand(len(tasks), -1).unsqueeze(1)
@@ -63,11 +71,12 @@ class TaskEmbedding(_TaskConditioning):
 
     def extend(self, names: list[str]) -> None:
         """Add rows for tasks first seen when fine-tuning on a new dataset (existing rows are kept)."""
-        new = self._new(names)
-        if not new:
-            return
+        self._new(names)
         old = self.embedding
-        self.embedding = nn.Embedding(old.num_embeddings + len(new), old.embedding_dim, device=old.weight.device,
+        added = len(self.index) - old.num_embeddings  # the first task of an empty list takes the shared row
+        if added <= 0:
+            return
+        self.embedding = nn.Embedding(old.num_embeddings + added, old.embedding_dim, device=old.weight.device,
                                       dtype=old.weight.dtype)
         with torch.no_grad():
             self.embedding.weight[: old.num_embeddings] = old.weight
@@ -80,8 +89,9 @@ class TextTaskEncoder(_TaskConditioning):
     def __init__(self, task_names: list[str], dim: int, model_name_or_path: str, feature_dim: int | None):
         super().__init__(task_names)
         self.model_name_or_path = model_name_or_path
-        if feature_dim is None:  # a new policy: compute the features now
-            features = embed_texts(model_name_or_path, task_names)
+        if feature_dim is None:  # a new policy: compute the features now (none yet without a task list)
+            features = (embed_texts(model_name_or_path, task_names) if task_names
+                        else embed_texts(model_name_or_path, [""])[:0])
         else:  # a checkpoint: the features are in its weights
             features = torch.zeros(len(task_names), feature_dim)
         self.register_buffer("features", features)

@@ -10,10 +10,11 @@ from lerobot.optim.optimizers import AdamWConfig
 from torch import Tensor
 
 from lerobot_quest.modules.distributed import check_replicas, world_size
-from lerobot_quest.modules.features import ACTION_KEY
+from lerobot_quest.modules.features import ACTION_KEY, check_finite_stats
 from lerobot_quest.modules.rng import new_seed, seeded_step
 from lerobot_quest.optim import TwoStageCosineSchedulerConfig
 from lerobot_quest.tokenizers import ActionTokenizer, make_tokenizer
+from lerobot_quest.tokenizers.base import check_finite_weights, load_weights
 from lerobot_quest.tokenizers.normalization import ActionNormalization
 from lerobot_quest.tokenizers.pretrained import load_frozen_tokenizer
 
@@ -57,7 +58,9 @@ class TwoStageConfigMixin:
             self.tokenizer.action_dim = action_dim
         elif self.tokenizer.action_dim != action_dim:
             raise ValueError(f"policy.tokenizer.action_dim ({self.tokenizer.action_dim}) does not match the "
-                             f"dataset's action dimension ({action_dim})")
+                             f"action dimension of the dataset or environment: 'action' has shape "
+                             f"{tuple(self.output_features[ACTION_KEY].shape)}, the policy expects "
+                             f"({self.tokenizer.action_dim},)")
 
 
 class TwoStageMixin:
@@ -70,6 +73,8 @@ class TwoStageMixin:
         with the dataset's statistics. A checkpoint restores both from its weights."""
         config = self.config
         stats = getattr(dataset_meta, "stats", None)
+        check_finite_stats(stats, [*(config.input_features or {}), *(config.output_features or {})])
+        _check_dataset_shapes(config, getattr(dataset_meta, "features", None))
         action_stats = stats.get(ACTION_KEY) if stats else None
         frozen = None
         if config.tokenizer_path is not None and config.pretrained_path is None:
@@ -102,11 +107,53 @@ class TwoStageMixin:
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         if not self.training:
-            return self._loss(batch)
-        with seeded_step(self.rng_seed, self.training_step):
-            return self._loss(batch)
+            loss, metrics = self._loss(batch)
+        else:
+            with seeded_step(self.rng_seed, self.training_step):
+                loss, metrics = self._loss(batch)
+        if not torch.isfinite(loss):
+            # lerobot-train would log loss:nan and step on: every later step, and the checkpoints, would be NaN.
+            stage = "stage 1 (tokenizer)" if self.in_tokenizer_stage else "stage 2 (prior)"
+            shown = ", ".join(f"{k} {v:.4g}" for k, v in metrics.items() if k != "stage")
+            raise FloatingPointError(
+                f"{self.config.type}: the loss is {loss.item()} at training step {int(self.training_step) + 1}, "
+                f"{stage} ({shown}); stopping rather than training on it (the last saved checkpoint is unaffected). "
+                f"Check the data for extreme values, or lower the learning rate")
+        return loss, metrics
+
+    @classmethod
+    def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
+        """LeRobot's loader, with a missing, empty, truncated or damaged `model.safetensors` (or NaN/inf weights)
+        reported as a sentence naming the file."""
+        path = Path(model_file)
+        if not path.is_file():
+            raise FileNotFoundError(f"checkpoint weights not found: {path}")
+        try:
+            model = super()._load_as_safetensor(model, model_file, map_location, strict)
+        except Exception as err:
+            load_weights(model, path, "checkpoint weights", strict=strict)  # raises the readable error
+            raise
+        check_finite_weights(model, path)
+        return model
 
     def _save_pretrained(self, save_directory, *args, **kwargs) -> None:
         """Also write the tokenizer on its own (`tokenizer/`), reusable with `--policy.tokenizer_path`."""
         super()._save_pretrained(save_directory, *args, **kwargs)
         self.tokenizer.save_pretrained(Path(save_directory) / "tokenizer")
+
+
+def _check_dataset_shapes(config, dataset_features: dict | None) -> None:
+    """A policy whose input features were set elsewhere (a checkpoint being fine-tuned) and a dataset whose same
+    features have another shape (another camera resolution, another state size) are refused, naming both: the
+    image encoders would run at any size and silently see other images than they learned on."""
+    if not dataset_features:
+        return
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    provided = dataset_to_policy_features(dataset_features)
+    for key, feature in (config.input_features or {}).items():
+        if key in provided and tuple(provided[key].shape) != tuple(feature.shape):
+            origin = "was trained on" if config.pretrained_path is not None else "is configured for"
+            raise ValueError(f"the dataset's {key!r} has shape {tuple(provided[key].shape)} but the policy "
+                             f"{origin} {tuple(feature.shape)}; record or convert the dataset at that size (images "
+                             f"are not resized)")

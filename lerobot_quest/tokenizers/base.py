@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import abc
 import json
+import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +17,7 @@ from typing import ClassVar
 
 import draccus
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import load_model, save_model
 from torch import Tensor, nn
 
@@ -53,6 +55,8 @@ class ActionTokenizerConfig(draccus.ChoiceRegistry, abc.ABC):
         message of an error raised while parsing)."""
         if self.chunk_size < 1:
             raise ValueError(f"tokenizer.chunk_size must be positive, got {self.chunk_size}")
+        if self.normalization is not None:
+            self.normalization.validate("tokenizer.normalization")
 
 
 def full_precision(tensor: Tensor) -> torch.autocast:
@@ -128,7 +132,15 @@ class ActionTokenizer(nn.Module, abc.ABC):
             prefix = "" if n_steps is None else f" (or longer) for the first {n_steps} actions"
             raise ValueError(f"{self.config.type} tokenizer decodes codes of shape (B, {needed}){prefix}, "
                              f"got {tuple(codes.shape)}")
-        return codes[:, :needed]
+        codes = codes[:, :needed]
+        if codes.is_floating_point() or codes.is_complex() or codes.dtype == torch.bool:
+            raise ValueError(f"{self.config.type} tokenizer decodes integer codes, got a {codes.dtype} tensor")
+        if codes.numel():
+            low, high = int(codes.min()), int(codes.max())
+            if low < 0 or high >= self.codebook_size:
+                raise ValueError(f"{self.config.type} tokenizer: codes must lie in [0, {self.codebook_size}) "
+                                 f"(its codebook size), got values in [{low}, {high}]")
+        return codes
 
     @abc.abstractmethod
     def quantized(self, actions: Tensor) -> Tensor:
@@ -148,10 +160,16 @@ class ActionTokenizer(nn.Module, abc.ABC):
         return actions if norm is None else norm.unnormalize(actions)
 
     def check_actions(self, actions: Tensor) -> None:
+        """Shape (B, chunk_size, action_dim) and finite values: a NaN or inf would quantise to garbage codes."""
         expected = (self.chunk_size, self.action_dim)
         if actions.dim() != 3 or tuple(actions.shape[1:]) != expected:
             raise ValueError(f"tokenizer expects actions of shape (B, {expected[0]}, {expected[1]}), "
                              f"got {tuple(actions.shape)}")
+        finite = torch.isfinite(actions)
+        if not finite.all():
+            b, t, d = (int(i) for i in (~finite).nonzero()[0])
+            raise ValueError(f"{self.config.type} tokenizer: the actions contain NaN or inf values (first at "
+                             f"chunk {b}, step {t}, action[{d}] = {actions[b, t, d].item()})")
 
     # ---- persistence ------------------------------------------------------------------------------
 
@@ -168,18 +186,29 @@ class ActionTokenizer(nn.Module, abc.ABC):
 
     @classmethod
     def from_pretrained(cls, name_or_path: str | Path, revision: str | None = None) -> ActionTokenizer:
-        """Load from a directory written by `save_pretrained` or from a Hugging Face Hub model repo."""
-        directory = Path(name_or_path)
-        if not directory.is_dir():
-            from huggingface_hub import snapshot_download
+        """Load from a directory written by `save_pretrained` or from a Hugging Face Hub model repo.
 
-            directory = Path(snapshot_download(str(name_or_path), revision=revision,
-                                               allow_patterns=[CONFIG_NAME, WEIGHTS_NAME, "*.md"]))
+        Refused, naming the path: a missing folder (a path that is not a Hub id is never looked up there), a
+        policy checkpoint instead of a tokenizer, another format version, an unreadable `model.safetensors`,
+        and weights that are not finite.
+        """
+        directory = _tokenizer_directory(name_or_path, revision)
         config_file = directory / CONFIG_NAME
         if not config_file.is_file():
             raise FileNotFoundError(f"no tokenizer {CONFIG_NAME} in {directory}")
-        raw = json.loads(config_file.read_text())
+        try:
+            raw = json.loads(config_file.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            raise ValueError(f"{config_file}: not a readable tokenizer config ({err})") from err
+        if not isinstance(raw, dict):
+            raise ValueError(f"{config_file}: not a tokenizer config (a JSON object was expected)")
         version = raw.pop("format_version", None)
+        if version is None and ("input_features" in raw or "output_features" in raw):
+            nested = directory / "tokenizer" / CONFIG_NAME
+            hint = (f"; its tokenizer is in {nested.parent} (pass that folder)" if nested.is_file()
+                    else "; pass the tokenizer/ folder inside a checkpoint's pretrained_model/")
+            raise ValueError(f"{directory} is a {raw.get('type', 'policy')!r} policy checkpoint, not an action "
+                             f"tokenizer{hint}")
         if version != FORMAT_VERSION:
             raise ValueError(f"{config_file}: tokenizer format version {version!r} is not supported by this "
                              f"lerobot_quest (which reads version {FORMAT_VERSION})")
@@ -189,9 +218,16 @@ class ActionTokenizer(nn.Module, abc.ABC):
         except KeyError as err:
             known = sorted(ActionTokenizerConfig.get_known_choices())
             raise ValueError(f"{config_file}: unknown tokenizer type {type_name!r} (known: {known})") from err
-        config = draccus.decode(config_cls, raw)
-        tokenizer = make_tokenizer(config)
-        load_model(tokenizer, str(directory / WEIGHTS_NAME))
+        try:
+            config = draccus.decode(config_cls, raw)
+        except Exception as err:  # draccus raises its own DecodingError and TypeErrors for bad fields
+            raise ValueError(f"{config_file}: cannot read the {type_name} tokenizer config ({err})") from err
+        try:
+            tokenizer = make_tokenizer(config)
+        except ValueError as err:
+            raise ValueError(f"{config_file}: {err}") from err
+        load_weights(tokenizer, directory / WEIGHTS_NAME, "tokenizer weights")
+        check_finite_weights(tokenizer, directory / WEIGHTS_NAME)
         return tokenizer.eval()
 
     def push_to_hub(self, repo_id: str, private: bool | None = None, token: str | None = None,
@@ -227,3 +263,53 @@ def make_tokenizer(config: ActionTokenizerConfig) -> ActionTokenizer:
 def codebook_usage(codes: Tensor, codebook_size: int) -> float:
     """Fraction of the codebook that appears in `codes`."""
     return torch.unique(codes).numel() / codebook_size
+
+
+# A Hugging Face Hub repo id: `name` or `namespace/name`, no leading dot or slash.
+_REPO_ID = re.compile(r"^[A-Za-z0-9][\w.-]*(/[A-Za-z0-9][\w.-]*)?$")
+
+
+def _tokenizer_directory(name_or_path: str | Path, revision: str | None) -> Path:
+    """The local folder of a tokenizer: `name_or_path` itself, or its Hub snapshot when it is a repo id."""
+    directory = Path(name_or_path).expanduser()
+    if directory.is_dir():
+        return directory
+    if directory.exists():
+        raise NotADirectoryError(f"tokenizer path {directory} is a file; pass the folder holding {CONFIG_NAME} "
+                                 f"and {WEIGHTS_NAME}")
+    text = str(name_or_path)
+    if not _REPO_ID.match(text) or ".." in text:
+        raise FileNotFoundError(f"no such tokenizer folder: {directory}")
+    from huggingface_hub import snapshot_download
+
+    try:
+        return Path(snapshot_download(text, revision=revision, allow_patterns=[CONFIG_NAME, WEIGHTS_NAME, "*.md"]))
+    except Exception as err:  # offline, unknown repo, no access, ...
+        raise FileNotFoundError(f"no such tokenizer folder: {directory}, and {text!r} could not be fetched from "
+                                f"the Hugging Face Hub ({type(err).__name__}: {err})") from err
+
+
+def load_weights(module: nn.Module, path: str | Path, what: str, strict: bool = True,
+                 device: str = "cpu") -> tuple[list[str], list[str]]:
+    """`safetensors.torch.load_model`, with a missing, empty, truncated or damaged file (and weights of another
+    architecture) reported as a sentence naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} not found: {path}")
+    try:
+        return load_model(module, str(path), strict=strict, device=device)
+    except SafetensorError as err:
+        size = path.stat().st_size
+        raise ValueError(f"{path}: cannot read the {what} ({size} bytes; the file is empty, truncated or "
+                         f"damaged: {err})") from err
+    except RuntimeError as err:  # missing / unexpected / mis-shaped tensors
+        raise ValueError(f"{path}: the {what} do not fit this model ({err})") from err
+
+
+def check_finite_weights(module: nn.Module, path: str | Path) -> None:
+    """Refuse weights with NaN or inf (they would make every output NaN), naming the first tensor."""
+    for name, tensor in module.state_dict().items():
+        if tensor.is_floating_point() and not torch.isfinite(tensor).all():
+            bad = int((~torch.isfinite(tensor)).sum())
+            raise ValueError(f"{path}: weight {name!r} holds {bad} NaN or inf value(s) of {tensor.numel()}; the "
+                             f"tokenizer is broken (retrain it or load an earlier checkpoint)")

@@ -22,12 +22,21 @@ COMMANDS = {"train": (TrainTokenizerConfig, train_tokenizer), "plot": (PlotToken
 
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
+    usage = f"usage: lerobot-quest-tokenizer {{{','.join(COMMANDS)}}} --flag=value ...  (<command> --help: its flags)"
+    if argv and argv[0] in ("-h", "--help"):
+        print(__doc__ + "\n" + usage)
+        raise SystemExit(0)
     if not argv or argv[0] not in COMMANDS:
         print(__doc__, file=sys.stderr)
-        raise SystemExit(f"usage: lerobot-quest-tokenizer {{{','.join(COMMANDS)}}} --flag=value ...")
+        given = f"unknown command {argv[0]!r}; " if argv else ""
+        raise SystemExit(f"lerobot-quest-tokenizer: {given}{usage}")
     init_logging()
     config_cls, run = COMMANDS[argv[0]]
-    run(draccus.parse(config_cls, args=argv[1:]))
+    cfg = draccus.parse(config_cls, args=argv[1:])
+    try:
+        run(cfg)
+    except (ValueError, FileNotFoundError, FileExistsError, NotADirectoryError) as error:
+        raise SystemExit(f"lerobot-quest-tokenizer {argv[0]}: {error}") from error
 
 
 if __name__ == "__main__":

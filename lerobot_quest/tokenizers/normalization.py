@@ -36,7 +36,29 @@ class ActionNormalization:
         missing = {"MIN_MAX": ("min", "max"), "MEAN_STD": ("mean", "std")}[mode]
         if any(k not in values for k in missing):
             raise ValueError(f"the dataset's action stats lack {missing} needed for {mode} normalisation")
-        return cls(mode=mode, **values)
+        normalization = cls(mode=mode, **values)
+        normalization.validate("the dataset's statistics of 'action'")
+        return normalization
+
+    def validate(self, source: str) -> None:
+        """A known mode, and the statistics it uses present, of one length and finite (an inf action in a
+        dataset makes its max inf, and every normalised action 0 or NaN)."""
+        if self.mode not in MODES:
+            raise ValueError(f"{source}: action normalisation mode must be one of {MODES}, got {self.mode!r}")
+        names = ("min", "max") if self.mode == "MIN_MAX" else ("mean", "std")
+        sizes = set()
+        for name in names:
+            value = getattr(self, name)
+            if value is None:
+                raise ValueError(f"{source}: {self.mode} normalisation needs {name!r}, which is missing")
+            array = np.asarray(value, dtype=np.float64)
+            sizes.add(array.size)
+            bad = np.flatnonzero(~np.isfinite(array))
+            if bad.size:
+                raise ValueError(f"{source}: {name}[{int(bad[0])}] is {array[bad[0]]} (not finite); the actions "
+                                 f"contain NaN or inf values - clean the dataset (or drop those episodes)")
+        if len(sizes) > 1:
+            raise ValueError(f"{source}: {names[0]} and {names[1]} differ in length ({sorted(sizes)})")
 
     def _pair(self, like: Tensor) -> tuple[Tensor, Tensor]:
         low, high = (self.min, self.max) if self.mode == "MIN_MAX" else (self.mean, self.std)

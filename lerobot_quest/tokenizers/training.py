@@ -55,8 +55,19 @@ class TrainTokenizerConfig:
     def __post_init__(self) -> None:
         if self.output_dir is None:
             self.output_dir = Path("outputs/tokenizer") / dt.datetime.now().strftime("%Y-%m-%d/%H-%M-%S")
+
+    def validate(self) -> None:
+        """Raise ValueError naming the flag (called by `train_tokenizer`: draccus hides errors raised while it
+        parses). A run that would save an untrained tokenizer is refused."""
+        for name in ("steps", "batch_size", "log_freq", "val_freq", "save_freq"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name} must be >= 1, got {getattr(self, name)}"
+                                 + (" (the tokenizer would be saved untrained)" if name in ("steps", "batch_size")
+                                    else ""))
         if not 0 <= self.val_fraction < 1:
             raise ValueError(f"--val_fraction must be in [0, 1), got {self.val_fraction}")
+        if not self.lr > 0:
+            raise ValueError(f"--lr must be > 0, got {self.lr}")
         if self.push_to_hub and not self.repo_id:
             raise ValueError("--push_to_hub=true needs --repo_id")
 
@@ -124,6 +135,7 @@ Reuse it frozen in a policy: `lerobot-train --policy.type=quest --policy.tokeniz
 
 
 def train_tokenizer(cfg: TrainTokenizerConfig) -> tuple[ActionTokenizer, dict[str, float]]:
+    cfg.validate()
     out = Path(cfg.output_dir)
     last = out / "checkpoints" / "last"
     if out.exists() and not cfg.resume:
@@ -168,6 +180,9 @@ def train_tokenizer(cfg: TrainTokenizerConfig) -> tuple[ActionTokenizer, dict[st
         frames = train_frames[torch.randint(len(train_frames), (cfg.batch_size,))]
         actions, is_pad = (t.to(cfg.device) for t in chunks.chunks(frames))
         loss, metrics = tokenizer.compute_loss(actions, is_pad)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"tokenizer training: the loss is {loss.item()} at step {step + 1} "
+                                     f"({metrics}); stopped (the last good checkpoint is in {out / 'checkpoints'})")
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(tokenizer.parameters(), cfg.grad_clip_norm)

@@ -39,9 +39,15 @@ FORMATS = {
 
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
+    usage = (f"usage: lerobot-quest-convert {{{','.join(FORMATS)}}} --input=... --root=... --repo_id=...  "
+             f"(<format> --help: its flags)")
+    if argv and argv[0] in ("-h", "--help"):
+        print(__doc__ + "\n" + usage)
+        raise SystemExit(0)
     if not argv or argv[0] not in FORMATS:
         print(__doc__, file=sys.stderr)
-        raise SystemExit(f"usage: lerobot-quest-convert {{{','.join(FORMATS)}}} --input=... --root=... --repo_id=...")
+        given = f"unknown format {argv[0]!r}; " if argv else ""
+        raise SystemExit(f"lerobot-quest-convert: {given}{usage}")
     init_logging()
     config_cls, convert = FORMATS[argv[0]]
     cfg = draccus.parse(config_cls, args=argv[1:])
