@@ -6,8 +6,6 @@ Both stages run inside one `lerobot-train` run; the step counter that decides th
 saved in every checkpoint and `--resume=true` continues in the right stage.
 """
 
-from __future__ import annotations
-
 from collections import deque
 
 import torch
@@ -16,7 +14,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.policies.utils import populate_queues
 from torch import Tensor, nn
 
-from lerobot_quest.modules.features import ACTION_KEY, check_finite
+from lerobot_quest.modules.features import ACTION_KEY, check_finite, check_shapes
 from lerobot_quest.modules.observation import ObservationEncoder
 from lerobot_quest.modules.task import TaskEmbedding, TextTaskEncoder
 from lerobot_quest.modules.transformer import KVCaches, Transformer
@@ -104,6 +102,7 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
     def _loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         if ACTION_KEY not in batch:
             raise KeyError("quest.forward needs batch['action'] (the dataset has no 'action' feature?)")
+        check_shapes(batch, self.config.input_features, self.observation_encoder.keys, lead=2)
         check_finite(batch, [ACTION_KEY, *self.observation_encoder.keys])
         actions, action_is_pad = batch[ACTION_KEY], batch.get("action_is_pad")
         if self.in_tokenizer_stage:
@@ -169,6 +168,7 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
     def predict_action_chunk(self, batch: dict[str, Tensor], n_steps: int | None = None, **kwargs) -> Tensor:
         """Sample a chunk (B, chunk_size, action_dim) from observations with a time axis; with `n_steps`, only its
         first n_steps actions, predicting only the codes those depend on (the same actions, for less work)."""
+        check_shapes(batch, self.config.input_features, self.observation_encoder.keys, lead=2)
         check_finite(batch, self.observation_encoder.keys)
         n_codes = None if n_steps is None else self.tokenizer.prefix_codes(n_steps)
         codes = self.prior.sample(self._context(batch), self.config.top_k, self.config.temperature, n_codes)

@@ -43,8 +43,6 @@ stage-2 step ~2.5-3x faster than LeRobot's vqbet, and `select_action` encodes on
 n_obs_steps, so its p95 latency is ~5x lower even though it replans at every step (see benchmarks/speed.py).
 """
 
-from __future__ import annotations
-
 from collections import deque
 
 import torch
