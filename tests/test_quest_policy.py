@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
 from safetensors.torch import load_file
+from torch import Tensor
 
 from lerobot_quest.policies.quest.configuration_quest import QuestConfig
 from lerobot_quest.policies.quest.modeling_quest import QuestPolicy
@@ -191,12 +194,50 @@ def test_tokenizer_with_wrong_action_dim_is_refused(metaworld_dataset, tmp_path)
     assert proc.returncode != 0 and "encodes 7-dimensional actions" in proc.stderr + proc.stdout
 
 
-def test_few_shot_fine_tuning_freezes_encoder_and_tunes_decoder(trained_quest, tmp_path):
+@pytest.fixture(scope="module")
+def new_task(tmp_path_factory) -> Path:
+    """Two demonstrations of a task the tiny checkpoints were not trained on."""
     from lerobot_quest.data.generate import GenerateConfig, generate
 
-    new_task = tmp_path / "new_task"
-    generate(GenerateConfig(tasks=["drawer-close-v3"], episodes_per_task=2, root=new_task,
-                            repo_id="local/new_task", episode_length=150))
+    root = tmp_path_factory.mktemp("data") / "new_task"
+    generate(GenerateConfig(tasks=["drawer-close-v3"], episodes_per_task=2, root=root, repo_id="local/new_task",
+                            episode_length=150))
+    return root
+
+
+def first_actions(checkpoint: Path, frames: dict) -> Tensor:
+    """The first action of a checkpoint, loaded with its own processors as lerobot-eval does, on dataset frames."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    policy = QuestPolicy.from_pretrained(checkpoint).eval()
+    preprocessor, postprocessor = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
+    torch.manual_seed(3)
+    return postprocessor(policy.select_action(preprocessor(dict(frames))))
+
+
+def test_fine_tuning_sees_observations_scaled_as_in_pretraining(trained_quest, metaworld_dataset, new_task,
+                                                                tmp_path):
+    """lerobot-train --policy.path swaps LeRobot's normaliser statistics for the new dataset's; the policy's
+    observations must stay scaled as in pretraining: at fine-tuning step 0 (lr 0), the same actions."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    start = trained_quest / "checkpoints" / "last" / "pretrained_model"
+    train(new_task, tmp_path / "ft", f"--policy.path={start}", "--policy.optimizer_lr=0", "--steps=1",
+          "--save_freq=1")
+    tuned = tmp_path / "ft" / "checkpoints" / "last" / "pretrained_model"
+    # The fine-tuning dataset's statistics differ from pretraining's, and LeRobot saved them with the new run.
+    old, new = (load_json(root / "meta" / "stats.json")["observation.environment_state"]
+                for root in (metaworld_dataset, new_task))
+    assert old["max"] != new["max"]
+    dataset = LeRobotDataset("local/mw_two_tasks", root=metaworld_dataset)
+    samples = [dataset[i] for i in (0, 40, len(dataset) - 1)]  # both pretraining tasks
+    frames = {key: torch.stack([s[key] for s in samples]) for key in ("observation.state",
+                                                                     "observation.environment_state")}
+    frames["task"] = [s["task"] for s in samples]
+    assert torch.equal(first_actions(tuned, frames), first_actions(start, frames))
+
+
+def test_few_shot_fine_tuning_freezes_encoder_and_tunes_decoder(trained_quest, new_task, tmp_path):
     start = trained_quest / "checkpoints" / "last" / "pretrained_model"
     train(new_task, tmp_path / "ft", f"--policy.path={start}", "--policy.decoder_l1_weight=10",
           "--policy.push_to_hub=false", "--steps=3", "--save_freq=3")

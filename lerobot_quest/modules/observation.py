@@ -1,19 +1,77 @@
 """Observation tokens from any mix of cameras, `observation.state` and `observation.environment_state`.
 
 Each camera goes through its own truncated ResNet-18 (trained from scratch, so nothing is downloaded) and a
-spatial softmax; each low-dimensional key through a linear layer; the features of one time step are
-concatenated and projected to one token (the QueST authors' `obs_reduction: cat`).
+spatial softmax; each low-dimensional key is min-max normalised with the statistics it was first trained on
+and goes through a linear layer; the features of one time step are concatenated and projected to one token
+(the QueST authors' `obs_reduction: cat`).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
+import numpy as np
 import torch
 import torch.nn.functional as F
 import torchvision
-from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
 from torch import Tensor, nn
 
 from lerobot_quest.modules.features import ENV_STATE_KEY, STATE_KEY
+
+
+# A dimension that varied less than this in the training data is centred but not scaled (it would be divided
+# by ~0 otherwise as soon as it moves, e.g. another task's object in a fine-tuning dataset).
+MIN_RANGE = 1e-3
+
+
+class MinMaxNormalization(nn.Module):
+    """Maps the [min, max] of the data the policy was first trained on to [-1, 1], kept with the weights.
+
+    LeRobot's normaliser is not used for these features: `lerobot-train --policy.path` replaces its statistics
+    with the fine-tuning dataset's, so a pretrained encoder would see its inputs rescaled (and dimensions that
+    are constant over a few demonstrations blown up). Kept here, fine-tuning sees them as pretraining did.
+    Without statistics (a policy built from its config alone) it is the identity until weights are loaded.
+    """
+
+    def __init__(self, key: str, dim: int, stats: Mapping | None = None):
+        super().__init__()
+        self.register_buffer("center", torch.zeros(dim))
+        self.register_buffer("half_range", torch.ones(dim))
+        if stats is not None:
+            low, high = (_per_dim(key, stats, name, dim) for name in ("min", "max"))
+            span = high - low
+            self.center.copy_(torch.from_numpy((low + high) / 2))
+            self.half_range.copy_(torch.from_numpy(np.where(span < MIN_RANGE, 1.0, span / 2)))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return (x - self.center) / self.half_range
+
+
+def _per_dim(key: str, stats: Mapping, name: str, dim: int) -> np.ndarray:
+    """One statistic per feature dimension (a (frames, dim) feature's statistics are pooled over its frames)."""
+    if name not in stats:
+        raise ValueError(f"the dataset statistics of {key!r} have no {name!r} (needed to normalise it)")
+    value = np.asarray(stats[name], dtype=np.float64)
+    if value.size % dim:
+        raise ValueError(f"the dataset statistics of {key!r} have {value.size} values for {name!r}, but the "
+                         f"feature has {dim} dimensions")
+    pooled = value.reshape(-1, dim)
+    value = pooled.min(0) if name == "min" else pooled.max(0)
+    if not np.isfinite(value).all():
+        raise ValueError(f"the dataset statistics of {key!r} are not finite ({name}: {value.tolist()})")
+    return value.astype(np.float32)
+
+
+def check_observation_normalization(policy: str, mapping: Mapping[str, NormalizationMode]) -> None:
+    """The policy normalises low-dimensional observations itself; LeRobot's normaliser must leave them alone."""
+    for feature_type in ("STATE", "ENV"):
+        mode = mapping.get(feature_type, NormalizationMode.IDENTITY)
+        if NormalizationMode(mode) is not NormalizationMode.IDENTITY:
+            raise ValueError(
+                f"policy.normalization_mapping[{feature_type!r}] must be IDENTITY for {policy}, got {mode}: the "
+                "policy min-max normalises observation.state / observation.environment_state inside the model "
+                "with the statistics of the dataset it was first trained on (kept through fine-tuning)")
 
 
 class SpatialSoftmax(nn.Module):
@@ -71,11 +129,15 @@ class RgbEncoder(nn.Module):
 
 
 class ObservationEncoder(nn.Module):
-    """Maps a batch of observations with a time axis, {key: (B, n_steps, ...)}, to tokens (B, n_steps, dim)."""
+    """Maps a batch of observations with a time axis, {key: (B, n_steps, ...)}, to tokens (B, n_steps, dim).
+
+    `stats` ({key: LeRobot dataset statistics}) sets the low-dimensional keys' normalisation when the policy is
+    first built; a loaded checkpoint restores it from its weights.
+    """
 
     def __init__(self, input_features: dict[str, PolicyFeature], dim: int, image_feature_dim: int = 256,
                  low_dim_feature_dim: int = 128, resnet_layers: int = 2, num_keypoints: int = 128,
-                 random_shift: int = 2):
+                 random_shift: int = 2, stats: Mapping[str, Mapping] | None = None):
         super().__init__()
         self.image_keys = sorted(k for k, f in input_features.items() if f.type is FeatureType.VISUAL)
         self.low_dim_keys = [k for k in (STATE_KEY, ENV_STATE_KEY) if k in input_features]
@@ -86,6 +148,11 @@ class ObservationEncoder(nn.Module):
             _module_key(k): RgbEncoder(input_features[k].shape[0], image_feature_dim, resnet_layers, num_keypoints,
                                        random_shift)
             for k in self.image_keys
+        })
+        stats = stats or {}
+        self.normalize = nn.ModuleDict({
+            _module_key(k): MinMaxNormalization(k, input_features[k].shape[0], stats.get(k))
+            for k in self.low_dim_keys
         })
         self.low_dim = nn.ModuleDict({
             _module_key(k): nn.Linear(input_features[k].shape[0], low_dim_feature_dim) for k in self.low_dim_keys
@@ -104,7 +171,8 @@ class ObservationEncoder(nn.Module):
             b, n = images.shape[:2]
             features.append(self.cameras[_module_key(key)](images.flatten(0, 1)).view(b, n, -1))
         for key in self.low_dim_keys:
-            features.append(self.low_dim[_module_key(key)](batch[key]))
+            module = _module_key(key)
+            features.append(self.low_dim[module](self.normalize[module](batch[key])))
         return self.project(torch.cat(features, dim=-1))
 
 

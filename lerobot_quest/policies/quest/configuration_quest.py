@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import FeatureType, NormalizationMode
 
+from lerobot_quest.modules.observation import check_observation_normalization
 from lerobot_quest.policies.two_stage import TwoStageConfigMixin
 from lerobot_quest.tokenizers import ActionTokenizerConfig, FSQTokenizerConfig
 
@@ -24,12 +25,15 @@ class QuestConfig(TwoStageConfigMixin, PreTrainedConfig):
     n_obs_steps: int = 1
     # Actions executed from each predicted chunk before replanning (8 of 32 in the paper).
     n_action_steps: int = 8
-    # Actions are left raw here: the tokenizer normalises them with the statistics it was trained with
-    # (`tokenizer.normalization`, MIN_MAX from the dataset), so a reused tokenizer always sees what it learned.
+    # LeRobot's normaliser leaves everything raw: the tokenizer normalises actions with the statistics it was
+    # trained with (`tokenizer.normalization`), and the observation encoder min-maxes observation.state /
+    # environment_state with the statistics of the dataset the policy was first trained on, kept in its
+    # weights, so fine-tuning on another dataset (`--policy.path`, which swaps LeRobot's statistics for the new
+    # dataset's) feeds the pretrained model what it learned on. STATE and ENV must stay IDENTITY.
     normalization_mapping: dict[str, NormalizationMode] = field(default_factory=lambda: {
         "VISUAL": NormalizationMode.IDENTITY,
-        "STATE": NormalizationMode.MIN_MAX,
-        "ENV": NormalizationMode.MIN_MAX,
+        "STATE": NormalizationMode.IDENTITY,
+        "ENV": NormalizationMode.IDENTITY,
         "ACTION": NormalizationMode.IDENTITY,
     })
 
@@ -106,6 +110,7 @@ class QuestConfig(TwoStageConfigMixin, PreTrainedConfig):
         return list(range(self.tokenizer.chunk_size))
 
     def _validate_observations(self) -> None:
+        check_observation_normalization(self.type, self.normalization_mapping)
         if not any(ft.type in (FeatureType.VISUAL, FeatureType.STATE, FeatureType.ENV)
                    for ft in (self.input_features or {}).values()):
             raise ValueError("quest needs at least one observation feature: observation.image, "

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import FeatureType, NormalizationMode
 
+from lerobot_quest.modules.observation import check_observation_normalization
 from lerobot_quest.policies.two_stage import TwoStageConfigMixin
 from lerobot_quest.tokenizers import ActionTokenizerConfig, ResidualVQTokenizerConfig
 
@@ -45,11 +46,15 @@ class QuestVQBeTConfig(TwoStageConfigMixin, PreTrainedConfig):
     # Input features (dataset keys) read as goal observations instead of as part of the observation window;
     # see `modeling_quest_vqbet` for their shapes. Empty: unconditional.
     goal_features: list[str] = field(default_factory=list)
-    # Actions are left raw: the tokenizer normalises them with the statistics it was trained with.
+    # LeRobot's normaliser leaves everything raw: the tokenizer normalises actions with the statistics it was
+    # trained with (`tokenizer.normalization`), and the observation encoder min-maxes observation.state /
+    # environment_state with the statistics of the dataset the policy was first trained on, kept in its
+    # weights, so fine-tuning on another dataset (`--policy.path`, which swaps LeRobot's statistics for the new
+    # dataset's) feeds the pretrained model what it learned on. STATE and ENV must stay IDENTITY.
     normalization_mapping: dict[str, NormalizationMode] = field(default_factory=lambda: {
         "VISUAL": NormalizationMode.IDENTITY,
-        "STATE": NormalizationMode.MIN_MAX,
-        "ENV": NormalizationMode.MIN_MAX,
+        "STATE": NormalizationMode.IDENTITY,
+        "ENV": NormalizationMode.IDENTITY,
         "ACTION": NormalizationMode.IDENTITY,
     })
 
@@ -141,6 +146,7 @@ class QuestVQBeTConfig(TwoStageConfigMixin, PreTrainedConfig):
         self._validate_observations()
 
     def _validate_observations(self) -> None:
+        check_observation_normalization(self.type, self.normalization_mapping)
         inputs = self.input_features or {}
         for key in self.goal_features:
             if key not in inputs:

@@ -138,8 +138,9 @@ class QuestVQBeTPolicy(TwoStageMixin, PreTrainedPolicy):
 
         encoder_sizes = (config.embed_dim, config.image_feature_dim, config.low_dim_feature_dim,
                          config.resnet_layers, config.num_keypoints, config.random_shift)
+        stats = getattr(dataset_meta, "stats", None) or {}
         observations = {k: f for k, f in config.input_features.items() if k not in config.goal_features}
-        self.observation_encoder = ObservationEncoder(observations, *encoder_sizes)
+        self.observation_encoder = ObservationEncoder(observations, *encoder_sizes, stats=stats)
         # Goal features -> the roles ObservationEncoder knows (cameras keep their keys; the first low-dim goal
         # plays observation.state, the second observation.environment_state).
         self.goal_roles: dict[str, str] = {}
@@ -147,7 +148,8 @@ class QuestVQBeTPolicy(TwoStageMixin, PreTrainedPolicy):
         self.goal_encoder = None
         if config.goal_features:
             goal_inputs, self.n_goal_tokens = self._goal_inputs(config)
-            self.goal_encoder = ObservationEncoder(goal_inputs, *encoder_sizes)
+            goal_stats = {role: stats[key] for key, role in self.goal_roles.items() if key in stats}
+            self.goal_encoder = ObservationEncoder(goal_inputs, *encoder_sizes, stats=goal_stats)
 
         n_tokens, codebook_size = self.tokenizer.tokens_per_chunk, self.tokenizer.codebook_size
         self.position = nn.Parameter(torch.randn(1, self.n_goal_tokens + config.n_obs_steps, config.embed_dim) * 0.02)
