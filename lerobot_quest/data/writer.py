@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import glob
+import json
+import logging
+import os
 import shutil
+import socket
 import tempfile
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
@@ -23,26 +28,106 @@ def episode_frames(columns: dict[str, np.ndarray], task: str) -> list[Frame]:
     return [{**{key: value[t] for key, value in columns.items()}, "task": task} for t in range(length)]
 
 
-@contextmanager
-def atomic_dataset_dir(root: Path, overwrite: bool = False) -> Iterator[Path]:
-    """Yield a fresh temporary path; on success it replaces `root`, on any error nothing is left behind."""
+STAGING_INFIX = ".tmp-"
+OWNER_FILE = "owner.json"
+
+
+def check_root(root: Path, overwrite: bool, sources: Iterable[Path] = ()) -> None:
+    """Refuse a `--root` whose replacement would delete what this writer did not make: an existing dataset without
+    `overwrite`, anything but a LeRobotDataset (or an empty folder) even with it, the working directory or one of
+    its parents, and a folder holding one of the `sources` being converted. Called before writing and again
+    right before the new dataset is moved into place."""
     root = Path(root)
-    if root.exists() and not overwrite:
+    resolved = root.resolve()
+    cwd = Path.cwd().resolve()
+    if resolved == cwd or resolved in cwd.parents:
+        raise FileExistsError(f"dataset root {root} is the working directory or one of its parents; writing the "
+                              f"dataset there would replace it: choose a new folder for --root")
+    for source in sources:
+        source = Path(source).resolve()
+        if source == resolved or resolved in source.parents:
+            raise FileExistsError(f"dataset root {root} contains the input {source}; writing the dataset there "
+                                  f"would delete it: choose a --root outside the input")
+    if not (root.exists() or root.is_symlink()):
+        return
+    if not overwrite:
         raise FileExistsError(f"dataset root {root} already exists; pass --overwrite=true to replace it")
+    if root.is_symlink() or not root.is_dir():
+        raise FileExistsError(f"dataset root {root} is {'a link' if root.is_symlink() else 'a file'}, not a "
+                              f"dataset folder; --overwrite=true only replaces a LeRobotDataset: remove it yourself "
+                              f"or choose another --root")
+    if any(root.iterdir()) and not (root / "meta" / "info.json").is_file():
+        raise FileExistsError(f"dataset root {root} is a folder that is not a LeRobotDataset (no meta/info.json); "
+                              f"--overwrite=true only replaces a dataset, never other files: remove it yourself or "
+                              f"choose another --root")
+
+
+def clean_stale_staging(root: Path) -> None:
+    """Remove the temporary folders (`.<root name>.tmp-*` beside `root`) that runs killed before they finished
+    left behind. A folder whose process still runs on this machine is left alone. A killed run that had already
+    moved the old dataset aside (`previous/`) but not yet moved the new one in gets the old one back at `root`."""
+    root = Path(root)
+    if not root.parent.is_dir():
+        return
+    log = logging.getLogger(__name__)
+    for staging in sorted(root.parent.glob(f".{glob.escape(root.name)}{STAGING_INFIX}*")):
+        if not staging.is_dir() or staging.is_symlink() or _owner_alive(staging):
+            continue
+        previous = staging / "previous"
+        if previous.is_dir() and not (root.exists() or root.is_symlink()):
+            previous.rename(root)
+            log.warning("restored the dataset %s, which an interrupted run had moved aside to %s", root, previous)
+        log.warning("removing %s, left behind by an interrupted run", staging)
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def _owner_alive(staging: Path) -> bool:
+    try:
+        owner = json.loads((staging / OWNER_FILE).read_text())
+    except (OSError, ValueError):
+        return False  # no owner: written by a run that died before it got that far, or by an older version
+    if owner.get("host") != socket.gethostname():
+        return True  # another machine's run (shared file system): not ours to judge
+    try:
+        os.kill(int(owner["pid"]), 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, KeyError, TypeError, ValueError):
+        return True
+    return True
+
+
+@contextmanager
+def atomic_dataset_dir(root: Path, overwrite: bool = False, sources: Iterable[Path] = ()) -> Iterator[Path]:
+    """Yield a fresh temporary path; on success it replaces `root`, on any error nothing is left behind.
+
+    `root` is checked (`check_root`) before and again at the swap, so a dataset that another run put there in
+    the meantime is never replaced without `overwrite`; the swap itself only ever replaces a LeRobotDataset.
+    """
+    root = Path(root)
+    sources = tuple(sources)
+    check_root(root, overwrite, sources)
     root.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{root.name}.tmp-", dir=root.parent))
+    clean_stale_staging(root)
+    staging = Path(tempfile.mkdtemp(prefix=f".{root.name}{STAGING_INFIX}", dir=root.parent))
+    (staging / OWNER_FILE).write_text(json.dumps({"pid": os.getpid(), "host": socket.gethostname()}))
     target = staging / "dataset"  # LeRobotDataset.create wants a path that does not exist yet
     try:
         yield target
+        check_root(root, overwrite, sources)
         # Swap by renames: the old dataset is only deleted (with the staging folder) once the new one is in place.
         previous = staging / "previous"
         if root.exists():
             root.rename(previous)
         try:
+            # Fails (instead of replacing) if a non-empty folder appeared at root since the check.
             target.rename(root)
-        except BaseException:
-            if previous.exists():
+        except BaseException as error:
+            if previous.exists() and not root.exists():
                 previous.rename(root)
+            if isinstance(error, OSError) and root.exists():
+                raise FileExistsError(f"dataset root {root} appeared while this dataset was being written (another "
+                                      f"run?); it is kept as it is and nothing was written") from error
             raise
     finally:
         shutil.rmtree(staging, ignore_errors=True)
@@ -60,9 +145,11 @@ def env_frame(obs: dict[str, np.ndarray], action: np.ndarray, task: str) -> Fram
 
 
 def write_dataset(root: Path, repo_id: str, fps: int, features: dict, episodes: Iterable[list[Frame]],
-                  overwrite: bool = False, robot_type: str | None = None) -> LeRobotDataset:
-    """Write episodes (lists of frames with a 'task' string) and return the finished dataset, loaded from disk."""
-    with atomic_dataset_dir(root, overwrite) as staging:
+                  overwrite: bool = False, robot_type: str | None = None,
+                  sources: Iterable[Path] = ()) -> LeRobotDataset:
+    """Write episodes (lists of frames with a 'task' string) and return the finished dataset, loaded from disk.
+    `sources`: the files or folders the episodes are read from, which `root` must not contain."""
+    with atomic_dataset_dir(root, overwrite, sources) as staging:
         dataset = LeRobotDataset.create(repo_id=repo_id, fps=fps, features=features, root=staging,
                                         robot_type=robot_type, use_videos=False, image_writer_threads=0)
         n_episodes = 0

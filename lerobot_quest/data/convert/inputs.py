@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import importlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -111,14 +113,22 @@ def mask_lengths(mask: np.ndarray, key: str, source: Path) -> np.ndarray:
     return lengths
 
 
-def open_hdf5(path: Path, what: str):
-    """Open an HDF5 file read-only; a truncated or non-HDF5 file is reported as such."""
+@contextmanager
+def open_hdf5(path: Path, what: str) -> Iterator:
+    """Open an HDF5 file read-only for a `with` block; a truncated or non-HDF5 file, and a damaged one whose
+    groups cannot be listed or read inside the block (h5py's OSError/RuntimeError), are reported with the file."""
     h5py = optional_import("h5py", "convert")
     require_file(path, what)
     try:
-        return h5py.File(path, "r")
+        handle = h5py.File(path, "r")
     except OSError as error:
         raise ConvertInputError(f"{path}: cannot open {what} as HDF5 ({error})") from error
+    try:
+        with handle:
+            yield handle
+    except (OSError, RuntimeError) as error:
+        raise ConvertInputError(f"{path}: the {what} is damaged, its HDF5 structure cannot be read "
+                                f"({type(error).__name__}: {error})") from error
 
 
 def hdf5_item(group, key: str, source: Path, kind: str = "dataset"):

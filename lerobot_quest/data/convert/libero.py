@@ -151,4 +151,5 @@ def libero_episodes(demos: list[_Demo]) -> Iterator[list[Frame]]:
 def convert_libero(cfg: LiberoConvertConfig):
     demos, image_shape = scan_libero(_input_files(Path(cfg.input)))
     return write_dataset(cfg.root, cfg.repo_id, fps=LIBERO_FPS, features=libero_features(image_shape),
-                         episodes=libero_episodes(demos), overwrite=cfg.overwrite, robot_type="panda")
+                         episodes=libero_episodes(demos), overwrite=cfg.overwrite,
+                         sources=[cfg.input], robot_type="panda")

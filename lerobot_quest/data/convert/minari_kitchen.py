@@ -82,4 +82,4 @@ def convert_minari_kitchen(cfg: MinariKitchenConvertConfig):
     keys = scan_minari_kitchen(source)
     return write_dataset(cfg.root, cfg.repo_id, fps=KITCHEN_FPS, features=kitchen_features("state"),
                          episodes=minari_kitchen_episodes(source, keys, cfg), overwrite=cfg.overwrite,
-                         robot_type="franka")
+                         sources=[cfg.input], robot_type="franka")

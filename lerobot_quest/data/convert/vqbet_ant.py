@@ -51,4 +51,5 @@ def ant_episodes(arrays: dict[str, np.ndarray], lengths: np.ndarray, cfg: AntCon
 def convert_ant(cfg: AntConvertConfig):
     arrays, lengths = load_padded_npy(Path(cfg.input), WIDTHS, "mask_save", time_major=False)
     return write_dataset(cfg.root, cfg.repo_id, fps=ANT_FPS, features=ant_features(),
-                         episodes=ant_episodes(arrays, lengths, cfg), overwrite=cfg.overwrite, robot_type="ant")
+                         episodes=ant_episodes(arrays, lengths, cfg), overwrite=cfg.overwrite,
+                         sources=[cfg.input], robot_type="ant")

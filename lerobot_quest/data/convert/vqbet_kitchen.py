@@ -59,4 +59,4 @@ def convert_relay_kitchen(cfg: RelayKitchenConvertConfig):
                                       "existence_mask", cfg.time_major)
     return write_dataset(cfg.root, cfg.repo_id, fps=KITCHEN_FPS, features=kitchen_features("state"),
                          episodes=relay_kitchen_episodes(arrays, lengths, cfg),
-                         overwrite=cfg.overwrite, robot_type="franka")
+                         overwrite=cfg.overwrite, sources=[cfg.input], robot_type="franka")
