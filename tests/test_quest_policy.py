@@ -102,14 +102,28 @@ def test_replanning_predicts_only_the_codes_the_executed_actions_need(tokenizer,
         policy.tokenizer.decode(sampled[0][:, :-1], n_steps=4)
 
 
-def test_kv_cached_sampling_matches_full_recomputation():
-    policy = tiny_policy(STATE).eval()
+@pytest.mark.parametrize("position_embedding", ["learned", "sinusoidal"])
+def test_kv_cached_sampling_matches_full_recomputation(position_embedding):
+    policy = tiny_policy(STATE, prior_position_embedding=position_embedding).eval()
     context = policy._context(observation(STATE, time_axis=True))
     torch.manual_seed(3)
     codes = policy.prior.sample(context, top_k=1, temperature=1.0)
     for i in range(codes.shape[1]):  # greedy: each code is the argmax of the teacher-forced logits
         logits = policy.prior(context, codes)
         assert torch.equal(logits[:, i].argmax(-1), codes[:, i])
+
+
+def test_authors_optimiser_groups_exempt_biases_norms_and_embeddings_from_weight_decay():
+    policy = tiny_policy(STATE, optimizer_decay_norms_and_biases=False)
+    decay, no_decay = policy.get_optim_params()
+    names = {id(p): n for n, p in policy.named_parameters()}
+    exempt = {names[id(p)] for p in no_decay["params"]}
+    assert "prior.code_embedding.weight" in exempt and "prior.head.bias" in exempt
+    assert "prior.transformer.final_norm.weight" in exempt and no_decay["weight_decay"] == 0.0
+    decayed = {names[id(p)] for p in decay["params"]}
+    assert "prior.head.weight" in decayed and not decayed & exempt
+    assert len(decayed) + len(exempt) == len(names)
+    assert list(tiny_policy(STATE).get_optim_params())  # default: one group, everything decays
 
 
 def test_save_load_gives_identical_actions_for_identical_seeds(tmp_path):

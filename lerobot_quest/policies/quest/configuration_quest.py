@@ -15,6 +15,7 @@ from lerobot_quest.policies.two_stage import TwoStageConfigMixin
 from lerobot_quest.tokenizers import ActionTokenizerConfig, FSQTokenizerConfig
 
 TASK_ENCODERS = ("embedding", "text", "none")
+PRIOR_POSITION_EMBEDDINGS = ("learned", "sinusoidal")
 
 
 @PreTrainedConfig.register_subclass("quest")
@@ -50,6 +51,9 @@ class QuestConfig(TwoStageConfigMixin, PreTrainedConfig):
     n_layers: int = 6
     n_heads: int = 6
     dropout: float = 0.1
+    # "learned": a learned embedding per position, context tokens included; "sinusoidal": the authors' fixed
+    # sin/cos table on <start> and the codes only (benchmarks/metaworld_ml45.py has the ablation).
+    prior_position_embedding: str = "learned"
     # Observation encoder: per-camera ResNet-18 stages kept, spatial-softmax keypoints, feature widths.
     resnet_layers: int = 2
     num_keypoints: int = 128
@@ -83,6 +87,8 @@ class QuestConfig(TwoStageConfigMixin, PreTrainedConfig):
     optimizer_weight_decay: float = 1e-4
     optimizer_grad_clip_norm: float = 100.0
     scheduler_min_lr_ratio: float = 0.1
+    # False: no weight decay on biases, LayerNorm/GroupNorm weights and embeddings (the authors' optimiser groups).
+    optimizer_decay_norms_and_biases: bool = True
 
     # ---- multi-process training (torchrun / accelerate) ----
     # With several processes, compare a digest of every parameter and buffer across processes every this many
@@ -100,6 +106,9 @@ class QuestConfig(TwoStageConfigMixin, PreTrainedConfig):
                              f"policy.tokenizer.chunk_size ({self.tokenizer.chunk_size})")
         if self.n_obs_steps < 1:
             raise ValueError(f"policy.n_obs_steps must be >= 1, got {self.n_obs_steps}")
+        if self.prior_position_embedding not in PRIOR_POSITION_EMBEDDINGS:
+            raise ValueError(f"policy.prior_position_embedding must be one of {PRIOR_POSITION_EMBEDDINGS}, got "
+                             f"{self.prior_position_embedding!r}")
         if self.top_k < 1 or self.temperature <= 0:
             raise ValueError("policy.top_k must be >= 1 and policy.temperature > 0")
         self._validate_actions()

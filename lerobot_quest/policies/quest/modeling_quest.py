@@ -17,7 +17,7 @@ from torch import Tensor, nn
 from lerobot_quest.modules.features import ACTION_KEY, check_finite, check_shapes
 from lerobot_quest.modules.observation import ObservationEncoder
 from lerobot_quest.modules.task import TaskEmbedding, TextTaskEncoder
-from lerobot_quest.modules.transformer import KVCaches, Transformer
+from lerobot_quest.modules.transformer import KVCaches, Transformer, sinusoidal_positions
 from lerobot_quest.policies.quest.configuration_quest import QuestConfig
 from lerobot_quest.policies.two_stage import TwoStageMixin
 
@@ -26,11 +26,15 @@ class SkillPrior(nn.Module):
     """Decoder-only GPT over [context tokens, <start>, codes]; samples codes with a KV cache."""
 
     def __init__(self, codebook_size: int, n_codes: int, context_len: int, dim: int, n_layers: int,
-                 n_heads: int, dropout: float):
+                 n_heads: int, dropout: float, position_embedding: str = "learned"):
         super().__init__()
         self.codebook_size, self.n_codes, self.context_len = codebook_size, n_codes, context_len
         self.code_embedding = nn.Embedding(codebook_size + 1, dim)  # last row: <start>
-        self.position = nn.Parameter(torch.randn(1, context_len + n_codes, dim) * 0.02)
+        if position_embedding == "learned":  # every context and code position
+            self.position = nn.Parameter(torch.randn(1, context_len + n_codes, dim) * 0.02)
+        else:  # the authors': fixed sin/cos on <start> and the codes only, none on the context tokens
+            table = torch.cat([torch.zeros(context_len, dim), sinusoidal_positions(n_codes, dim)])
+            self.register_buffer("position", table[None], persistent=False)
         self.embedding_dropout = nn.Dropout(dropout)
         self.transformer = Transformer(dim, n_heads, n_layers, dropout, final_norm=True)
         self.head = nn.Linear(dim, codebook_size)
@@ -82,7 +86,8 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
         self.task_encoder = make_task_conditioning(config)
         context_len = config.n_obs_steps + (self.task_encoder is not None)
         self.prior = SkillPrior(self.tokenizer.codebook_size, self.tokenizer.tokens_per_chunk, context_len,
-                                config.embed_dim, config.n_layers, config.n_heads, config.dropout)
+                                config.embed_dim, config.n_layers, config.n_heads, config.dropout,
+                                config.prior_position_embedding)
         self.reset()
 
     @classmethod
@@ -97,7 +102,15 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
     # ---- training ------------------------------------------------------------------------------------
 
     def get_optim_params(self):
-        return self.parameters()
+        if self.config.optimizer_decay_norms_and_biases:
+            return self.parameters()
+        # The authors' groups (nanoGPT's): no weight decay on biases, norm weights and embeddings.
+        no_decay = {id(p) for m in self.modules() if isinstance(m, (nn.LayerNorm, nn.GroupNorm, nn.Embedding))
+                    for p in m.parameters(recurse=False)}
+        no_decay |= {id(p) for name, p in self.named_parameters() if name.endswith("bias")}
+        params = list(self.parameters())
+        return [{"params": [p for p in params if id(p) not in no_decay]},
+                {"params": [p for p in params if id(p) in no_decay], "weight_decay": 0.0}]
 
     def _loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
         if ACTION_KEY not in batch:
