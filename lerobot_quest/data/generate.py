@@ -65,7 +65,11 @@ def generate(cfg: GenerateConfig):
 
 def main() -> None:
     init_logging()
-    generate(draccus.parse(GenerateConfig))
+    cfg = draccus.parse(GenerateConfig)
+    try:
+        generate(cfg)
+    except (ValueError, FileExistsError) as error:
+        raise SystemExit(f"lerobot-quest-generate: {error}") from error
 
 
 if __name__ == "__main__":

@@ -106,9 +106,9 @@ def atomic_dataset_dir(root: Path, overwrite: bool = False, sources: Iterable[Pa
     """
     root = Path(root)
     sources = tuple(sources)
+    clean_stale_staging(root)  # first: it may put back a dataset an interrupted run had moved aside
     check_root(root, overwrite, sources)
     root.parent.mkdir(parents=True, exist_ok=True)
-    clean_stale_staging(root)
     staging = Path(tempfile.mkdtemp(prefix=f".{root.name}{STAGING_INFIX}", dir=root.parent))
     (staging / OWNER_FILE).write_text(json.dumps({"pid": os.getpid(), "host": socket.gethostname()}))
     target = staging / "dataset"  # LeRobotDataset.create wants a path that does not exist yet
