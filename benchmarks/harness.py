@@ -34,11 +34,21 @@ ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": os.environ.get("MUJOCO_
 # U-Net and 10 DDIM denoising steps.
 DIFFUSION_CPU_ARGS = ("--policy.down_dims=[128,256,512]", "--policy.noise_scheduler_type=DDIM",
                       "--policy.num_inference_steps=10")
+# Half as wide again for the medium MetaWorld mode, which trains ~4x longer (0.23 vs 0.75 s per update at batch 32).
+DIFFUSION_TINY_ARGS = ("--policy.down_dims=[64,128,256]", *DIFFUSION_CPU_ARGS[1:])
 _LOG_LINE = re.compile(r"step:(?P<step>\S+) .*?loss:(?P<loss>\S+) .*?updt_s:(?P<updt>\S+) data_s:(?P<data>\S+)")
 
 
-# Variants of a peer for ablations (`--peers quest_block_causal`): name -> (peer, extra lerobot-train flags).
-VARIANTS = {"quest_block_causal": ("quest", ("--policy.tokenizer.decoder_cross_attention=block_causal",))}
+# Variants of a peer for ablations (`--peers quest_sinusoidal`): name -> (peer, extra lerobot-train flags). Each
+# is one of our departures from the QueST authors, put back.
+VARIANTS = {
+    # The paper's decoder: every decoded action cross-attends to all codes (quest_cpu.yaml: block-causal).
+    "quest_full_decoder": ("quest", ("--policy.tokenizer.decoder_cross_attention=full",)),
+    # The authors' prior positions: fixed sin/cos on <start> and the codes, none on the context (here: learned).
+    "quest_sinusoidal": ("quest", ("--policy.prior_position_embedding=sinusoidal",)),
+    # The authors' optimiser groups: no weight decay on biases, norms and embeddings (here: decay on all).
+    "quest_authors_wd": ("quest", ("--policy.optimizer_decay_norms_and_biases=false",)),
+}
 
 
 def base_peer(name: str) -> str:
@@ -66,11 +76,12 @@ def peer_args(name: str, tokenizer_steps: int, quest_preset: str = "quest_cpu.ya
 
 
 def mode_parser(doc: str, modes: dict) -> argparse.ArgumentParser:
-    """`--quick` (default) / `--full`, `--results-dir`, and `--<field>` for every int field of the modes."""
+    """`--quick` (default) / `--<other mode>`, `--results-dir`, and `--<field>` for every int field of the modes."""
     parser = argparse.ArgumentParser(description=doc.split("\n\n")[0])
     choice = parser.add_mutually_exclusive_group()
-    choice.add_argument("--quick", dest="mode", action="store_const", const="quick", help="the default")
-    choice.add_argument("--full", dest="mode", action="store_const", const="full")
+    for name in modes:
+        choice.add_argument(f"--{name}", dest="mode", action="store_const", const=name,
+                            help="the default" if name == "quick" else None)
     parser.set_defaults(mode="quick")
     for f in dataclasses.fields(next(iter(modes.values()))):
         if f.type == "int":
@@ -97,13 +108,14 @@ class TrainResult:
 
 
 def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, batch_size: int, seed: int,
-          log_freq: int = 50) -> TrainResult:
-    """One `lerobot-train` run; its full log is kept in `output_dir/train.log`."""
+          log_freq: int = 50, save_freq: int | None = None) -> TrainResult:
+    """One `lerobot-train` run (checkpoints every `save_freq` steps, default: the last only); its full log is
+    kept beside `output_dir` as `<name>.train.log`."""
     checkpoint = output_dir / "checkpoints" / "last" / "pretrained_model"
     log_path = output_dir.parent / f"{output_dir.name}.train.log"
     cmd = [str(BIN / "lerobot-train"), *policy_args, f"--dataset.repo_id=local/{dataset.name}",
            f"--dataset.root={dataset}", f"--output_dir={output_dir}", f"--steps={steps}",
-           f"--batch_size={batch_size}", f"--save_freq={steps}", f"--log_freq={log_freq}", "--num_workers=0",
+           f"--batch_size={batch_size}", f"--save_freq={save_freq or steps}", f"--log_freq={log_freq}", "--num_workers=0",
            f"--seed={seed}", "--wandb.enable=false", "--policy.device=cpu", "--policy.push_to_hub=false"]
     start = time.perf_counter()
     with open(log_path, "w") as log:
@@ -116,6 +128,21 @@ def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, b
     updates = [float(m["updt"]) for m in matches]
     return TrainResult(checkpoint, wall, float(matches[-1]["loss"]) if matches else None,
                        statistics.median(updates) if updates else None)
+
+
+def checkpoints(output_dir: Path) -> dict[int, Path]:
+    """The saved checkpoints of a lerobot-train run, by step."""
+    return {int(d.name): d / "pretrained_model" for d in sorted((output_dir / "checkpoints").iterdir())
+            if d.name.isdigit()}
+
+
+def dataset_frames(root: Path) -> int:
+    return json.loads((root / "meta" / "info.json").read_text())["total_frames"]
+
+
+def steps_per_epoch(root: Path, batch_size: int) -> int:
+    """Optimizer steps in which lerobot-train shows every frame of the dataset once on average."""
+    return -(-dataset_frames(root) // batch_size)
 
 
 def evaluate(policy_dir: Path, env_cfg, n_episodes: int, batch_size: int, seed: int,

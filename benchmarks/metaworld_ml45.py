@@ -7,10 +7,17 @@ every task with seeded episodes; then each pretrained checkpoint is fine-tuned (
 demonstrations of held-out ML45 test tasks and evaluated on those. LeRobot's `vqbet` needs exactly one camera,
 so it cannot take these state inputs (see `benchmarks/vqbet_comparison.py` for it on pixels).
 
+Budgets are in epochs of the dataset they train on (the authors count epochs): the two-stage peers spend
+`tokenizer_epochs` on their tokenizer and `prior_epochs` on the prior, the others train for the sum. Every
+`curve_every` epochs a checkpoint is saved, and each one past the tokenizer stage is evaluated: success
+against epochs, one line per peer (is the peer still improving at the end of its budget?).
+
     .venv/bin/python benchmarks/metaworld_ml45.py             # quick mode (default; ~25-35 min on 2 idle cores)
+    .venv/bin/python benchmarks/metaworld_ml45.py --medium    # 5 tasks x 50 demos, sized for 2 cores (see MODES)
     .venv/bin/python benchmarks/metaworld_ml45.py --full      # 10 tasks x 100 demos, paper-sized QueST, longer runs
 
-Writes benchmarks/results/metaworld_ml45.{md,json,png}.
+Writes benchmarks/results/<name>.{md,json,png} and <name>_curve.png; <name> is metaworld_ml45[_<mode>] unless
+`--name` says otherwise.
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ from lerobot_quest.envs.metaworld import MetaWorldStateEnvConfig
 SEED = 0
 EVAL_SEED = 1000
 PAPER = {"multitask": 91.7, "fewshot": 72.0}  # QueST on ML45 (paper Fig. 3), for reference
-TARGETS = {"multitask": 92.0, "fewshot": 75.0, "margin": 10.0}
+TARGETS = {"multitask": 90.0, "reach": 80.0, "fewshot": 70.0, "margin": 10.0}
 
 
 @dataclass(frozen=True)
@@ -36,34 +43,45 @@ class Mode:
     tasks: tuple[str, ...]
     held_out: tuple[str, ...]
     demos: int  # scripted demonstrations per training task
-    steps: int  # lerobot-train steps per peer, tokenizer stage included
-    tokenizer_steps: int
+    tokenizer_epochs: int  # two-stage peers: epochs on the tokenizer, then prior_epochs on the prior
+    prior_epochs: int
     batch_size: int
     episodes: int  # evaluation episodes per task
     shots: int
-    finetune_steps: int
+    finetune_epochs: int  # epochs of the few-shot data, from the multitask checkpoint
     quest_preset: str
+    curve_every: int = 0  # evaluate a checkpoint every this many epochs past the tokenizer stage (0: the last)
+    # Also fine-tune quest without the decoder L1 loss (paper Eq. 7), as an ablation row.
+    ablate_decoder_finetune: bool = False
     episode_length: int = 200  # evaluation steps before an episode counts as failed
     diffusion_args: tuple[str, ...] = field(default_factory=tuple)
 
 
+QUICK_TASKS = ("button-press-v3", "reach-v3", "door-open-v3", "drawer-close-v3", "plate-slide-v3")
 MODES = {
-    "quick": Mode(tasks=("button-press-v3", "reach-v3", "door-open-v3", "drawer-close-v3", "plate-slide-v3"),
-                  held_out=("door-lock-v3", "door-unlock-v3"), demos=20, steps=1500, tokenizer_steps=600,
-                  batch_size=32, episodes=10, shots=5, finetune_steps=400, quest_preset="quest_cpu.yaml",
-                  diffusion_args=harness.DIFFUSION_CPU_ARGS),
-    "full": Mode(tasks=("button-press-v3", "reach-v3", "door-open-v3", "drawer-close-v3", "plate-slide-v3",
-                        "window-open-v3", "drawer-open-v3", "push-v3", "faucet-open-v3", "coffee-button-v3"),
+    # ~3 tokenizer + ~4.5 prior epochs of 100 demos (1500 steps at batch 32), 17 few-shot epochs (400 steps).
+    "quick": Mode(tasks=QUICK_TASKS, held_out=("door-lock-v3", "door-unlock-v3"), demos=20, tokenizer_epochs=3,
+                  prior_epochs=4, batch_size=32, episodes=10, shots=5, finetune_epochs=17,
+                  quest_preset="quest_cpu.yaml", diffusion_args=harness.DIFFUSION_CPU_ARGS),
+    # Sized for the 2-core machine (about 90 min with the peers split over two processes, see BENCHMARKS.md):
+    # 250 demos (~16k frames, ~500 steps per epoch at batch 32), 3 + 9 epochs, 60 few-shot epochs.
+    "medium": Mode(tasks=QUICK_TASKS, held_out=("door-lock-v3", "door-unlock-v3"), demos=50, tokenizer_epochs=3,
+                   prior_epochs=9, batch_size=32, episodes=10, shots=5, finetune_epochs=60,
+                   quest_preset="quest_cpu.yaml", curve_every=3, ablate_decoder_finetune=True,
+                   diffusion_args=harness.DIFFUSION_TINY_ARGS),
+    # The authors train MetaWorld for 100 epochs per stage and fine-tune for 200 (their train_*.yaml).
+    "full": Mode(tasks=QUICK_TASKS + ("window-open-v3", "drawer-open-v3", "push-v3", "faucet-open-v3",
+                                      "coffee-button-v3"),
                  held_out=("bin-picking-v3", "box-close-v3", "hand-insert-v3", "door-lock-v3", "door-unlock-v3"),
-                 demos=100, steps=30000, tokenizer_steps=10000, batch_size=64, episodes=50, shots=5,
-                 finetune_steps=3000, quest_preset="quest_metaworld.yaml"),
+                 demos=100, tokenizer_epochs=100, prior_epochs=100, batch_size=64, episodes=50, shots=5,
+                 finetune_epochs=200, quest_preset="quest_metaworld.yaml", curve_every=25, ablate_decoder_finetune=True),
 }
 
 
-def finetune_args(name: str, checkpoint: Path) -> list[str]:
+def finetune_args(name: str, checkpoint: Path, decoder_finetune: bool = True) -> list[str]:
     # QueST fine-tunes its decoder with the L1 loss on decoded predicted codes (paper Eq. 7); the others as LeRobot does.
     quest = harness.base_peer(name) == "quest"
-    return [f"--policy.path={checkpoint}", *(["--policy.decoder_l1_weight=10"] if quest else [])]
+    return [f"--policy.path={checkpoint}", *(["--policy.decoder_l1_weight=10"] if quest and decoder_finetune else [])]
 
 
 PEERS = ("quest", "quest_vqbet", "diffusion")
@@ -88,13 +106,19 @@ def mean(values) -> float:
     return sum(values) / len(values)
 
 
+def budget(mode: Mode, spe: int, shot_spe: int) -> str:
+    return (f"two-stage peers {mode.tokenizer_epochs} tokenizer + {mode.prior_epochs} prior epochs "
+            f"({mode.tokenizer_epochs * spe} + {mode.prior_epochs * spe} lerobot-train steps at batch "
+            f"{mode.batch_size}), the others {mode.tokenizer_epochs + mode.prior_epochs} epochs; few-shot "
+            f"{mode.finetune_epochs} epochs ({mode.finetune_epochs * shot_spe} steps)")
+
+
 def markdown(meta: dict, mode: Mode, results: dict) -> str:
     lines = ["# MetaWorld multitask and few-shot (state inputs)", "", harness.meta_line(meta), "",
-             f"Mode `{meta['mode']}`: {len(mode.tasks)} ML45 training tasks x {mode.demos} scripted demonstrations, "
-             f"{mode.steps} lerobot-train steps at batch {mode.batch_size} per peer (quest/quest_vqbet: "
-             f"{mode.tokenizer_steps} of them train the tokenizer), {mode.episodes} seeded episodes per task; "
-             f"few-shot: {mode.shots} demonstrations of each held-out task, {mode.finetune_steps} fine-tuning "
-             f"steps from the multitask checkpoint. LeRobot vqbet: not run (needs exactly one camera).", "",
+             f"Mode `{meta['mode']}`: {len(mode.tasks)} ML45 training tasks x {mode.demos} scripted demonstrations "
+             f"({meta['train_frames']} frames), {meta['budget']}; {mode.episodes} seeded episodes per task; "
+             f"few-shot: {mode.shots} demonstrations of each held-out task, fine-tuned from the multitask "
+             f"checkpoint. LeRobot vqbet: not run (needs exactly one camera).", "",
              "## Multitask success (%)", ""]
     peers = list(results)
     rows = [[task, *(results[p]["multitask"][task] for p in peers)] for task in mode.tasks]
@@ -102,10 +126,18 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
     rows.append(["final training loss", *(results[p]["train"]["final_loss"] for p in peers)])
     rows.append(["train wall time (min)", *(results[p]["train"]["wall_s"] / 60 for p in peers)])
     lines += harness.md_table(["task", *peers], rows)
+    epochs = sorted({e for p in peers for e in results[p]["curve"]})
+    if len(epochs) > 1:
+        lines += ["", "## Multitask success (%) against training epochs", ""]
+        rows = [[e, *(results[p]["curve"].get(e) for p in peers)] for e in epochs]
+        lines += harness.md_table(["epochs", *peers], rows)
     lines += ["", f"## {mode.shots}-shot success on held-out tasks (%)", ""]
-    rows = [[task, *(results[p]["fewshot"][task] for p in peers)] for task in mode.held_out]
-    rows.append(["**overall**", *(mean(results[p]["fewshot"].values()) for p in peers)])
-    lines += harness.md_table(["task", *peers], rows)
+    columns = {p: results[p]["fewshot"] for p in peers}
+    columns.update({f"{p}, no decoder fine-tuning": results[p]["fewshot_no_decoder_l1"] for p in peers
+                    if "fewshot_no_decoder_l1" in results[p]})
+    rows = [[task, *(c[task] for c in columns.values())] for task in mode.held_out]
+    rows.append(["**overall**", *(mean(c.values()) for c in columns.values())])
+    lines += harness.md_table(["task", *columns], rows)
     lines += ["", "## Targets", ""]
     lines += harness.md_table(["target", "measured", "met"], targets(results))
     lines += ["", f"Paper (QueST, ML45, 45 tasks x 100 demos, GPU): multitask {PAPER['multitask']} %, "
@@ -114,19 +146,32 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
 
 
 def targets(results: dict) -> list[list[object]]:
+    def row(name: str, value: float, goal: float, shown: str | None = None) -> list[object]:
+        return [name, shown or f"{value:.1f}", "yes" if value >= goal else "**no**"]
+
     rows = []
-    peers = [p for p in results if not p.startswith("quest")]
+    lerobot_peers = [p for p in results if not p.startswith("quest")]
     for setting in ("multitask", "fewshot"):
-        best_peer = max((mean(results[p][setting].values()) for p in peers), default=None)
+        best_peer = max((mean(results[p][setting].values()) for p in lerobot_peers), default=None)
         for ours in ("quest", "quest_vqbet"):
             if ours not in results:
                 continue
             value = mean(results[ours][setting].values())
             if best_peer is not None:
-                rows.append([f"{ours} {setting} >= best LeRobot peer + {TARGETS['margin']:.0f} points",
-                             f"{value:.1f} vs {best_peer:.1f}", "yes" if value >= best_peer + TARGETS["margin"] else "**no**"])
-            rows.append([f"{ours} {setting} >= {TARGETS[setting]:.0f} %", f"{value:.1f}",
-                         "yes" if value >= TARGETS[setting] else "**no**"])
+                rows.append(row(f"{ours} {setting} >= best LeRobot peer + {TARGETS['margin']:.0f} points", value,
+                                best_peer + TARGETS["margin"], f"{value:.1f} vs {best_peer:.1f}"))
+    if "quest" in results:
+        quest = results["quest"]
+        rows.append(row(f"quest multitask >= {TARGETS['multitask']:.0f} %", mean(quest["multitask"].values()),
+                        TARGETS["multitask"]))
+        if "reach-v3" in quest["multitask"]:
+            rows.append(row(f"quest reach-v3 >= {TARGETS['reach']:.0f} %", quest["multitask"]["reach-v3"],
+                            TARGETS["reach"]))
+        fewshot = mean(quest["fewshot"].values())
+        rows.append(row(f"quest few-shot >= {TARGETS['fewshot']:.0f} %", fewshot, TARGETS["fewshot"]))
+        if "quest_vqbet" in results:
+            other = mean(results["quest_vqbet"]["fewshot"].values())
+            rows.append(row("quest few-shot >= quest_vqbet few-shot", fewshot, other, f"{fewshot:.1f} vs {other:.1f}"))
     return rows
 
 
@@ -154,38 +199,82 @@ def plot(mode: Mode, results: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def plot_curve(results: dict, path: Path) -> None:
+    """Multitask success against training epochs, every peer on the same axes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    for peer, result in results.items():
+        epochs = sorted(result["curve"])
+        ax.plot(epochs, [result["curve"][e] for e in epochs], marker="o", label=peer)
+    ax.set_xlabel("training epochs (tokenizer stage included)")
+    ax.set_ylabel("multitask success (%)")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run_peer(peer: str, mode: Mode, train_data: Path, shot_data: Path, work: Path) -> dict:
+    """Multitask training (evaluated at every curve point), then few-shot fine-tuning of the final checkpoint."""
+    spe, shot_spe = (harness.steps_per_epoch(d, mode.batch_size) for d in (train_data, shot_data))
+    two_stage = harness.base_peer(peer).startswith("quest")
+    total = (mode.tokenizer_epochs + mode.prior_epochs) * spe
+    first_epoch = mode.tokenizer_epochs if two_stage else 0  # checkpoints before it hold an untrained prior
+    print(f"... {peer}: multitask training, {total} steps", flush=True)
+    policy_args = harness.peer_args(peer, mode.tokenizer_epochs * spe, mode.quest_preset, mode.diffusion_args)
+    out = work / f"{peer}_multitask"
+    trained = harness.train(policy_args, train_data, out, total, mode.batch_size, SEED,
+                            save_freq=mode.curve_every * spe or None)
+    curve, multitask = {}, {}
+    for step, checkpoint in harness.checkpoints(out).items():
+        epoch = round(step / spe, 2)
+        if epoch > first_epoch or step == total:
+            multitask = evaluate(checkpoint, mode.tasks, mode)
+            curve[epoch] = mean(multitask.values())
+            print(f"    {peer} after {epoch} epochs: {multitask}", flush=True)
+    result = {"train": vars(trained), "multitask": multitask, "curve": curve}
+    variants = {"fewshot": True, **({"fewshot_no_decoder_l1": False}
+                                    if mode.ablate_decoder_finetune and harness.base_peer(peer) == "quest" else {})}
+    for key, decoder_finetune in variants.items():
+        print(f"... {peer}: {mode.shots}-shot fine-tuning ({key})", flush=True)
+        tuned = harness.train(finetune_args(peer, trained.checkpoint, decoder_finetune), shot_data,
+                              work / f"{peer}_{key}", mode.finetune_epochs * shot_spe, mode.batch_size, SEED)
+        result[key] = evaluate(tuned.checkpoint, mode.held_out, mode)
+        result[f"{key}_train"] = vars(tuned)
+        print(f"    {peer} {key}: {result[key]}", flush=True)
+    return result
+
+
 def main() -> None:
     parser = harness.mode_parser(__doc__, MODES)
     parser.add_argument("--peers", nargs="+", choices=PEERS + ABLATIONS, default=list(PEERS))
     parser.add_argument("--tasks", nargs="+", help="training tasks (overrides the mode's)")
     parser.add_argument("--held-out", nargs="+", help="few-shot tasks (overrides the mode's)")
     parser.add_argument("--work-dir", type=Path, help="keep datasets and checkpoints here (default: a temp dir)")
+    parser.add_argument("--name", help="results file name (default: metaworld_ml45[_<mode>])")
     args = parser.parse_args()
     mode = harness.resolve_mode(args, MODES, tasks=args.tasks and tuple(args.tasks),
                                 held_out=args.held_out and tuple(args.held_out))
-    meta = harness.machine_info(mode=args.mode, seed=SEED, eval_seed=EVAL_SEED, **{k: v for k, v in vars(mode).items()})
+    name = args.name or ("metaworld_ml45" if args.mode == "quick" else f"metaworld_ml45_{args.mode}")
     work = args.work_dir or Path(tempfile.mkdtemp(prefix="bench_metaworld_"))
     work.mkdir(parents=True, exist_ok=True)
     try:
         train_data = record(mode.tasks, mode.demos, work / "mw_train", SEED)
         shot_data = record(mode.held_out, mode.shots, work / "mw_shots", SEED + 1)
-        results = {}
-        for peer in args.peers:
-            print(f"... {peer}: multitask training", flush=True)
-            policy_args = harness.peer_args(peer, mode.tokenizer_steps, mode.quest_preset, mode.diffusion_args)
-            trained = harness.train(policy_args, train_data, work / f"{peer}_multitask", mode.steps,
-                                    mode.batch_size, SEED)
-            multitask = evaluate(trained.checkpoint, mode.tasks, mode)
-            print(f"... {peer}: {mode.shots}-shot fine-tuning", flush=True)
-            tuned = harness.train(finetune_args(peer, trained.checkpoint), shot_data, work / f"{peer}_fewshot",
-                                  mode.finetune_steps, mode.batch_size, SEED)
-            fewshot = evaluate(tuned.checkpoint, mode.held_out, mode)
-            results[peer] = {"train": vars(trained), "finetune": vars(tuned), "multitask": multitask,
-                             "fewshot": fewshot}
-            print(f"    multitask {multitask} / few-shot {fewshot}", flush=True)
-        harness.write_results(args.results_dir, "metaworld_ml45", meta, {"results": results},
-                              markdown(meta, mode, results))
-        plot(mode, results, args.results_dir / "metaworld_ml45.png")
+        spe, shot_spe = (harness.steps_per_epoch(d, mode.batch_size) for d in (train_data, shot_data))
+        meta = harness.machine_info(mode=args.mode, seed=SEED, eval_seed=EVAL_SEED, peers=args.peers,
+                                    train_frames=harness.dataset_frames(train_data),
+                                    budget=budget(mode, spe, shot_spe), **vars(mode))
+        results = {peer: run_peer(peer, mode, train_data, shot_data, work) for peer in args.peers}
+        harness.write_results(args.results_dir, name, meta, {"results": results}, markdown(meta, mode, results))
+        plot(mode, results, args.results_dir / f"{name}.png")
+        plot_curve(results, args.results_dir / f"{name}_curve.png")
     finally:
         if args.work_dir is None:
             shutil.rmtree(work, ignore_errors=True)

@@ -29,10 +29,14 @@ def _run(script: str, tmp_path: Path, *args: str) -> dict:
 
 def test_metaworld_benchmark_smoke(tmp_path):
     results = _run("metaworld_ml45.py", tmp_path, "--peers", "quest_vqbet", "--tasks", "reach-v3", "--held-out",
-                   "door-lock-v3", "--demos", "1", "--steps", "2", "--tokenizer-steps", "1", "--batch-size", "4",
-                   "--episodes", "1", "--episode-length", "5", "--finetune-steps", "1")["results"]
+                   "door-lock-v3", "--demos", "1", "--shots", "1", "--tokenizer-epochs", "1", "--prior-epochs", "2",
+                   "--curve-every", "1", "--batch-size", "64", "--episodes", "1", "--episode-length", "5",
+                   "--finetune-epochs", "1")["results"]
     assert set(results["quest_vqbet"]["multitask"]) == {"reach-v3"}
     assert set(results["quest_vqbet"]["fewshot"]) == {"door-lock-v3"}
+    # The checkpoint at the end of the tokenizer stage (epoch 1) is skipped, epochs 2 and 3 are evaluated.
+    assert list(results["quest_vqbet"]["curve"]) == ["2.0", "3.0"]
+    assert (tmp_path / "metaworld_ml45_curve.png").is_file()
 
 
 def test_tokenizer_benchmark_smoke(tmp_path):
