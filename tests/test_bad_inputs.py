@@ -11,7 +11,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import h5py
 import numpy as np
 import pytest
 import torch
@@ -440,9 +439,7 @@ def test_damaged_minari_hdf5_names_the_file(tmp_path):
     path.write_bytes(data[:200] + bytes([0xAB]) * 4000 + data[4200:])  # header intact, group structure garbled
     with pytest.raises(ConvertInputError, match=re.escape(f"{path}: the Minari dataset file is damaged")):
         convert_minari_kitchen(MinariKitchenConvertConfig(input=source, root=tmp_path / "out"))
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["kitchen"]
-    with h5py.File(tmp_path / "ok.hdf5", "w"):
-        pass  # h5py itself still works (the error was the file's)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["kitchen"]  # nothing written, no temporary folder
 
 
 def test_generate_refuses_an_existing_root_with_a_sentence(tmp_path, monkeypatch):
