@@ -67,6 +67,28 @@ def test_any_observation_mix_trains_both_stages_and_acts(inputs):
     assert policy.predict_action_chunk(observation(inputs, time_axis=True)).shape == (2, 8, 3)
 
 
+def test_colour_jitter_changes_training_images_batch_wise_and_never_evaluation_ones():
+    from lerobot_quest.modules.observation import RgbEncoder
+
+    torch.manual_seed(0)
+    encoder = RgbEncoder(3, 8, 1, 4, random_shift=0, color_jitter=0.3)
+    images = torch.rand(64, 3, 16, 16)
+    jittered = encoder._color_jitter(images)
+    assert jittered.shape == images.shape and 0 <= jittered.min() and jittered.max() <= 1
+    unchanged = (jittered == images).flatten(1).all(-1)
+    assert 0 < unchanged.sum() < 20  # about 10 % keep their colours
+    policy = tiny_policy(CAMERAS, color_jitter=0.3, tokenizer_steps=0)
+    loss, metrics = policy.forward(training_batch(CAMERAS))  # stage 2: the cameras are encoded
+    assert metrics["stage"] == 2 and torch.isfinite(loss)
+    policy.eval()
+    obs = observation(CAMERAS, time_axis=True)
+    torch.manual_seed(1)
+    expected = policy.predict_action_chunk(obs)
+    plain = tiny_policy(CAMERAS).eval()  # same seed, same weights, no jitter
+    torch.manual_seed(1)
+    assert torch.equal(plain.predict_action_chunk(obs), expected)
+
+
 def test_replans_every_n_action_steps(monkeypatch):
     policy = tiny_policy(STATE).eval()
     calls = []
@@ -288,3 +310,26 @@ def test_frozen_text_encoder_conditions_on_task_strings(tmp_path):
     obs["task"] = ["stack the blocks"] * 2  # a task never seen in training is embedded by the same text model
     assert loaded.predict_action_chunk(obs).shape == (2, 8, 3)
     assert loaded.task_encoder.features.shape == (3, 384)
+
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "policy"
+PAPER_CAMERAS = {"observation.images.image": PolicyFeature(FeatureType.VISUAL, (3, 128, 128)),
+                 "observation.images.image2": PolicyFeature(FeatureType.VISUAL, (3, 128, 128)),
+                 "observation.state": PolicyFeature(FeatureType.STATE, (8,))}
+
+
+@pytest.mark.parametrize("name", ["quest_cpu", "quest_metaworld", "quest_libero", "quest_libero_vq"])
+def test_presets_build_a_policy(name):
+    import draccus
+    import yaml
+    from lerobot.configs.policies import PreTrainedConfig
+
+    config = draccus.decode(PreTrainedConfig, yaml.safe_load((CONFIGS / f"{name}.yaml").read_text()))
+    config.device = "cpu"
+    config.input_features, config.output_features = dict(PAPER_CAMERAS), dict(ACTION)
+    policy = QuestPolicy(config)
+    assert policy.tokenizer.tokens_per_chunk == 8
+    # The paper presets augment images as the authors (+-2 px shifts, colour jitter 0.3).
+    paper = name != "quest_cpu"
+    assert (config.color_jitter, config.random_shift) == ((0.3, 2) if paper else (0.0, 2))
+

@@ -24,7 +24,7 @@ tokenizer:
   commitment_weight: 5.0
   kmeans_init: true
   dead_code_threshold: 0.1
-tokenizer_steps: 100000
+tokenizer_steps: 547000
 embed_dim: 384
 n_layers: 6
 n_heads: 6
@@ -34,6 +34,7 @@ num_keypoints: 128
 image_feature_dim: 256
 low_dim_feature_dim: 128
 random_shift: 2
+color_jitter: 0.3
 task_encoder: embedding
 top_k: 5
 temperature: 1.0

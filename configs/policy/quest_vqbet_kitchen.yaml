@@ -1,7 +1,10 @@
 # VQ-BeT on Franka Kitchen (paper Table 13 + the authors' train_kitchen / pretrain_kitchen configs): observation
 # window 10, one action per chunk, residual VQ 2 x 16 codes on a 512-wide latent, beta 0.1 (5 x focal(primary)
-# + 0.5 x focal(secondary)), offset weight 100 (Kitchen's actions already span about [-1, 1], so MIN_MAX
-# normalisation keeps their scale), GPT 6 x 6 x 120, AdamW 5.5e-5 / wd 2e-4 without schedule.
+# + 0.5 x focal(secondary)), offset weight 100, GPT 6 x 6 x 120, AdamW 5.5e-5 / wd 2e-4 without schedule.
+# The authors' offset weight multiplies the L1 of raw actions; here actions are MIN_MAX-normalised, which
+# divides them by the dataset's half range (max - min) / 2. Kitchen's actions are joint velocities inside the
+# env's [-1, 1] box, so a dataset that spans it keeps the authors' 100; one whose actions span much less
+# needs 100 x its half range to keep their balance (PushT and Ant presets: rescaled the same way).
 # The authors train the VQ-VAE for 301 epochs and the BeT for 1000 epochs, both at batch 2048; in lerobot-train
 # steps that is about epochs x frames / batch_size for the prior, and a tenth of that for stage 1 (each sample
 # holds n_obs_steps = 10 one-step chunks):

@@ -74,6 +74,10 @@ def check_observation_normalization(policy: str, mapping: Mapping[str, Normaliza
                 "with the statistics of the dataset it was first trained on (kept through fine-tuning)")
 
 
+# Share of the images that keep their colours under colour jitter (the authors' epsilon).
+JITTER_KEEP = 0.1
+
+
 class SpatialSoftmax(nn.Module):
     """Expected (x, y) image position of each of `num_keypoints` learned feature maps (Levine et al. 2016)."""
 
@@ -96,7 +100,7 @@ class RgbEncoder(nn.Module):
     """ResNet-18 stem + first `resnet_layers` stages (GroupNorm) -> spatial softmax -> Linear."""
 
     def __init__(self, in_channels: int, feature_dim: int, resnet_layers: int, num_keypoints: int,
-                 random_shift: int):
+                 random_shift: int, color_jitter: float = 0.0):
         super().__init__()
         resnet = torchvision.models.resnet18(weights=None, norm_layer=lambda c: nn.GroupNorm(max(1, c // 16), c))
         if in_channels != 3:
@@ -107,6 +111,10 @@ class RgbEncoder(nn.Module):
         self.pool = SpatialSoftmax(trunk_channels, num_keypoints)
         self.out = nn.Linear(2 * num_keypoints, feature_dim)
         self.random_shift = random_shift
+        self.jitter = None
+        if color_jitter > 0:
+            self.jitter = torchvision.transforms.ColorJitter(color_jitter, color_jitter, color_jitter,
+                                                             min(color_jitter, 0.5))
 
     def _shift(self, images: Tensor) -> Tensor:
         """Random translation by up to `random_shift` pixels per sample (replicate padding), training only."""
@@ -120,7 +128,16 @@ class RgbEncoder(nn.Module):
         channels = torch.arange(images.shape[1], device=images.device)[None, :, None, None]
         return padded[batch, channels, rows, cols]
 
+    def _color_jitter(self, images: Tensor) -> Tensor:
+        """The authors' batch-wise colour jitter: one random brightness/contrast/saturation/hue change for the
+        whole batch of this camera; each image keeps its original colours with probability JITTER_KEEP."""
+        jittered = self.jitter(images)
+        keep = torch.rand(images.shape[0], 1, 1, 1, device=images.device) < JITTER_KEEP
+        return torch.where(keep, images, jittered)
+
     def forward(self, images: Tensor) -> Tensor:  # (B, C, H, W) in [0, 1] -> (B, feature_dim)
+        if self.training and self.jitter is not None and images.shape[1] == 3:
+            images = self._color_jitter(images)
         if self.training and self.random_shift > 0:
             images = self._shift(images)
         # Channels-last lets oneDNN run the stem and max-pool without layout round trips (~30 % faster on CPU).
@@ -137,7 +154,7 @@ class ObservationEncoder(nn.Module):
 
     def __init__(self, input_features: dict[str, PolicyFeature], dim: int, image_feature_dim: int = 256,
                  low_dim_feature_dim: int = 128, resnet_layers: int = 2, num_keypoints: int = 128,
-                 random_shift: int = 2, stats: Mapping[str, Mapping] | None = None):
+                 random_shift: int = 2, stats: Mapping[str, Mapping] | None = None, color_jitter: float = 0.0):
         super().__init__()
         self.image_keys = sorted(k for k, f in input_features.items() if f.type is FeatureType.VISUAL)
         self.low_dim_keys = [k for k in (STATE_KEY, ENV_STATE_KEY) if k in input_features]
@@ -146,7 +163,7 @@ class ObservationEncoder(nn.Module):
                              "observation.images.*, observation.state or observation.environment_state")
         self.cameras = nn.ModuleDict({
             _module_key(k): RgbEncoder(input_features[k].shape[0], image_feature_dim, resnet_layers, num_keypoints,
-                                       random_shift)
+                                       random_shift, color_jitter)
             for k in self.image_keys
         })
         stats = stats or {}

@@ -61,6 +61,10 @@ class QuestConfig(TwoStageConfigMixin, PreTrainedConfig):
     low_dim_feature_dim: int = 128
     # Random image translation (pixels) during training, the authors' +-2 px shift augmentation.
     random_shift: int = 2
+    # Colour jitter during training (brightness, contrast, saturation and hue up to this much; hue at most 0.5),
+    # one random change per camera and batch, 10 % of the images kept as they are: the authors' 0.3. 0 = off (the
+    # paper presets turn it on).
+    color_jitter: float = 0.0
     # "embedding": a learned vector per dataset task string (`task_names`); "text": frozen features of a text
     # model (`text_encoder`) through a learned projection; "none": no task token.
     task_encoder: str = "embedding"
@@ -106,6 +110,8 @@ class QuestConfig(TwoStageConfigMixin, PreTrainedConfig):
                              f"policy.tokenizer.chunk_size ({self.tokenizer.chunk_size})")
         if self.n_obs_steps < 1:
             raise ValueError(f"policy.n_obs_steps must be >= 1, got {self.n_obs_steps}")
+        if self.color_jitter < 0:
+            raise ValueError(f"policy.color_jitter must be >= 0, got {self.color_jitter}")
         if self.prior_position_embedding not in PRIOR_POSITION_EMBEDDINGS:
             raise ValueError(f"policy.prior_position_embedding must be one of {PRIOR_POSITION_EMBEDDINGS}, got "
                              f"{self.prior_position_embedding!r}")

@@ -82,7 +82,8 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
         self._init_two_stage(dataset_meta)
         self.observation_encoder = ObservationEncoder(
             config.input_features, config.embed_dim, config.image_feature_dim, config.low_dim_feature_dim,
-            config.resnet_layers, config.num_keypoints, config.random_shift, getattr(dataset_meta, "stats", None))
+            config.resnet_layers, config.num_keypoints, config.random_shift, getattr(dataset_meta, "stats", None),
+            config.color_jitter)
         self.task_encoder = make_task_conditioning(config)
         context_len = config.n_obs_steps + (self.task_encoder is not None)
         self.prior = SkillPrior(self.tokenizer.codebook_size, self.tokenizer.tokens_per_chunk, context_len,
