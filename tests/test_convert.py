@@ -13,7 +13,7 @@ import zarr
 from gymnasium_robotics.envs.franka_kitchen.kitchen_env import OBS_ELEMENT_GOALS, OBS_ELEMENT_INDICES
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-from lerobot_quest.data.convert import FORMATS, main
+from lerobot_quest.data.convert import load_format, main
 from lerobot_quest.data.convert.inputs import ConvertInputError
 from lerobot_quest.data.convert.pusht import tee_keypoints
 from tests.conftest import TINY_QUEST, run_cli, train
@@ -163,8 +163,22 @@ EXPECTED = {  # feature -> shape, fps, task strings per episode
 
 
 def convert(fmt: str, source: Path, root: Path, **flags):
-    config_cls, run = FORMATS[fmt]
+    config_cls, run = load_format(fmt)
     return run(config_cls(input=source, root=root, repo_id=f"local/{root.name}", **flags))
+
+
+def test_each_format_needs_only_its_own_extras():
+    """Without gymnasium-robotics (the kitchen extra) LIBERO still converts; a kitchen format names the extra."""
+    import subprocess
+    import sys
+
+    code = ("import sys; sys.modules['gymnasium_robotics'] = None\n"
+            "from lerobot_quest.data.convert import load_format\n"
+            "assert load_format('libero')[0].__name__ == 'LiberoConvertConfig'\n"
+            "load_format('vqbet-kitchen')\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr
+    assert "vqbet-kitchen needs the 'gymnasium_robotics' package" in proc.stderr and '".[convert,kitchen]"' in proc.stderr
 
 
 @pytest.fixture(scope="module")

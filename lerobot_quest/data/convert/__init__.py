@@ -15,6 +15,7 @@ there only when complete; an existing `--root` is kept unless `--overwrite=true`
 
 from __future__ import annotations
 
+import importlib
 import logging
 import sys
 
@@ -22,19 +23,28 @@ import draccus
 from lerobot.utils.utils import init_logging
 
 from lerobot_quest.data.convert.inputs import ConvertInputError
-from lerobot_quest.data.convert.libero import LiberoConvertConfig, convert_libero
-from lerobot_quest.data.convert.minari_kitchen import MinariKitchenConvertConfig, convert_minari_kitchen
-from lerobot_quest.data.convert.pusht import PushTConvertConfig, convert_pusht
-from lerobot_quest.data.convert.vqbet_ant import AntConvertConfig, convert_ant
-from lerobot_quest.data.convert.vqbet_kitchen import RelayKitchenConvertConfig, convert_relay_kitchen
 
+# format -> (module, config class, converter, the extras it needs). A format's module is imported only when it
+# is chosen, so each format needs only its own extras.
 FORMATS = {
-    "libero": (LiberoConvertConfig, convert_libero),
-    "vqbet-kitchen": (RelayKitchenConvertConfig, convert_relay_kitchen),
-    "vqbet-ant": (AntConvertConfig, convert_ant),
-    "pusht-zarr": (PushTConvertConfig, convert_pusht),
-    "minari-kitchen": (MinariKitchenConvertConfig, convert_minari_kitchen),
+    "libero": ("libero", "LiberoConvertConfig", "convert_libero", "convert"),
+    "vqbet-kitchen": ("vqbet_kitchen", "RelayKitchenConvertConfig", "convert_relay_kitchen", "convert,kitchen"),
+    "vqbet-ant": ("vqbet_ant", "AntConvertConfig", "convert_ant", "convert"),
+    "pusht-zarr": ("pusht", "PushTConvertConfig", "convert_pusht", "convert"),
+    "minari-kitchen": ("minari_kitchen", "MinariKitchenConvertConfig", "convert_minari_kitchen", "convert,kitchen"),
 }
+
+
+def load_format(name: str):
+    """(config class, converter) of a format; a missing package is named with the extra that installs it."""
+    module_name, config_name, convert_name, extras = FORMATS[name]
+    try:
+        module = importlib.import_module(f"{__name__}.{module_name}")
+    except ModuleNotFoundError as error:
+        package = (error.name or "?").split(".")[0]
+        raise SystemExit(f"lerobot-quest-convert {name} needs the {package!r} package: "
+                         f"pip install -e \".[{extras}]\"") from error
+    return getattr(module, config_name), getattr(module, convert_name)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -49,7 +59,7 @@ def main(argv: list[str] | None = None) -> None:
         given = f"unknown format {argv[0]!r}; " if argv else ""
         raise SystemExit(f"lerobot-quest-convert: {given}{usage}")
     init_logging()
-    config_cls, convert = FORMATS[argv[0]]
+    config_cls, convert = load_format(argv[0])
     cfg = draccus.parse(config_cls, args=argv[1:])
     try:
         dataset = convert(cfg)
