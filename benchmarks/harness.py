@@ -14,6 +14,7 @@ import json
 import os
 import platform
 import re
+import shutil
 import statistics
 import subprocess
 import sys
@@ -110,13 +111,22 @@ class TrainResult:
 def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, batch_size: int, seed: int,
           log_freq: int = 50, save_freq: int | None = None) -> TrainResult:
     """One `lerobot-train` run (checkpoints every `save_freq` steps, default: the last only); its full log is
-    kept beside `output_dir` as `<name>.train.log`."""
+    kept beside `output_dir` as `<name>.train.log`. A finished run of the same command in the same place (a
+    kept `--work-dir`) is reused, so an interrupted benchmark continues where it stopped."""
     checkpoint = output_dir / "checkpoints" / "last" / "pretrained_model"
     log_path = output_dir.parent / f"{output_dir.name}.train.log"
+    record = output_dir.parent / f"{output_dir.name}.result.json"
     cmd = [str(BIN / "lerobot-train"), *policy_args, f"--dataset.repo_id=local/{dataset.name}",
            f"--dataset.root={dataset}", f"--output_dir={output_dir}", f"--steps={steps}",
            f"--batch_size={batch_size}", f"--save_freq={save_freq or steps}", f"--log_freq={log_freq}", "--num_workers=0",
            f"--seed={seed}", "--wandb.enable=false", "--policy.device=cpu", "--policy.push_to_hub=false"]
+    if record.is_file() and checkpoint.is_dir():
+        saved = json.loads(record.read_text())
+        if saved["command"] == cmd:
+            print(f"    reusing the finished run {output_dir}", flush=True)
+            return TrainResult(checkpoint, saved["wall_s"], saved["final_loss"], saved["update_s"])
+    if output_dir.exists():  # an unfinished run, or another command's: lerobot-train refuses to write over it
+        shutil.rmtree(output_dir)
     start = time.perf_counter()
     with open(log_path, "w") as log:
         proc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env=ENV)
@@ -126,8 +136,11 @@ def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, b
         raise RuntimeError(f"lerobot-train failed ({proc.returncode}); see {log_path}:\n{text[-3000:]}")
     matches = list(_LOG_LINE.finditer(text))
     updates = [float(m["updt"]) for m in matches]
-    return TrainResult(checkpoint, wall, float(matches[-1]["loss"]) if matches else None,
-                       statistics.median(updates) if updates else None)
+    result = TrainResult(checkpoint, wall, float(matches[-1]["loss"]) if matches else None,
+                         statistics.median(updates) if updates else None)
+    record.write_text(json.dumps({"command": cmd, "wall_s": result.wall_s, "final_loss": result.final_loss,
+                                  "update_s": result.update_s}, indent=2))
+    return result
 
 
 def checkpoints(output_dir: Path) -> dict[int, Path]:

@@ -22,6 +22,7 @@ Writes benchmarks/results/<name>.{md,json,png} and <name>_curve.png; <name> is m
 
 from __future__ import annotations
 
+import json
 import shutil
 import tempfile
 from dataclasses import dataclass, field
@@ -89,8 +90,13 @@ ABLATIONS = tuple(harness.VARIANTS)  # run only when asked for with --peers
 
 
 def record(tasks: tuple[str, ...], episodes: int, root: Path, seed: int) -> Path:
-    generate(GenerateConfig(tasks=list(tasks), episodes_per_task=episodes, root=root, repo_id=f"local/{root.name}",
-                            seed=seed))
+    """Scripted demonstrations; the same recording in a kept `--work-dir` is reused."""
+    marker = root.parent / f"{root.name}.recorded.json"
+    settings = {"tasks": list(tasks), "episodes_per_task": episodes, "seed": seed}
+    if root.is_dir() and marker.is_file() and json.loads(marker.read_text()) == settings:
+        return root
+    generate(GenerateConfig(**settings, root=root, repo_id=f"local/{root.name}", overwrite=True))
+    marker.write_text(json.dumps(settings))
     return root
 
 
