@@ -159,11 +159,12 @@ def steps_per_epoch(root: Path, batch_size: int) -> int:
 
 
 def evaluate(policy_dir: Path, env_cfg, n_episodes: int, batch_size: int, seed: int,
-             episode_data: bool = False) -> dict:
+             episode_data: bool = False, policy_overrides: dict | None = None) -> dict:
     """LeRobot's evaluation of a saved policy (as `lerobot-eval`, minus its 10 rendered videos).
 
-    Returns `eval_policy_all`'s metrics; with `episode_data` (single-task envs only) `eval_policy`'s, whose
-    "episodes" entry holds every step's observations.
+    `policy_overrides` sets config fields as `lerobot-eval --policy.<field>=...` would (inference settings such
+    as `n_action_steps`). Returns `eval_policy_all`'s metrics; with `episode_data` (single-task envs only)
+    `eval_policy`'s, whose "episodes" entry holds every step's observations.
     """
     import lerobot_policy_quest  # noqa: F401  (registers quest, quest_vqbet and the envs, as LeRobot's plugin scan does)
     from lerobot.configs.policies import PreTrainedConfig
@@ -177,6 +178,8 @@ def evaluate(policy_dir: Path, env_cfg, n_episodes: int, batch_size: int, seed: 
     policy_cfg = PreTrainedConfig.from_pretrained(policy_dir)
     policy_cfg.pretrained_path = policy_dir
     policy_cfg.device = "cpu"
+    for field_name, value in (policy_overrides or {}).items():
+        setattr(policy_cfg, field_name, value)
     envs = make_env(env_cfg, n_envs=batch_size, use_async_envs=False)
     policy = make_policy(cfg=policy_cfg, env_cfg=env_cfg)
     policy.eval()

@@ -100,10 +100,15 @@ def record(tasks: tuple[str, ...], episodes: int, root: Path, seed: int) -> Path
     return root
 
 
-def evaluate(checkpoint: Path, tasks: tuple[str, ...], mode: Mode) -> dict[str, float]:
+def evaluate(checkpoint: Path, tasks: tuple[str, ...], mode: Mode, replan: int | None = None) -> dict[str, float]:
+    """Success per task; `replan`: a QueST checkpoint replans after chunk_size / replan actions."""
     env = MetaWorldStateEnvConfig(task=",".join(tasks), episode_length=mode.episode_length)
-    info = harness.evaluate(checkpoint, env, mode.episodes,
-                            batch_size=min(mode.episodes, 5), seed=EVAL_SEED)
+    overrides = None
+    if replan is not None:
+        chunk = json.loads((checkpoint / "config.json").read_text())["tokenizer"]["chunk_size"]
+        overrides = {"n_action_steps": max(1, chunk // replan)}
+    info = harness.evaluate(checkpoint, env, mode.episodes, batch_size=min(mode.episodes, 5), seed=EVAL_SEED,
+                            policy_overrides=overrides)
     return harness.success_per_task(info, list(tasks))
 
 
@@ -127,28 +132,38 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
              f"checkpoint. LeRobot vqbet: not run (needs exactly one camera).", "",
              "## Multitask success (%)", ""]
     peers = list(results)
-    rows = [[task, *(results[p]["multitask"][task] for p in peers)] for task in mode.tasks]
-    rows.append(["**overall**", *(mean(results[p]["multitask"].values()) for p in peers)])
-    rows.append(["final training loss", *(results[p]["train"]["final_loss"] for p in peers)])
-    rows.append(["train wall time (min)", *(results[p]["train"]["wall_s"] / 60 for p in peers)])
-    lines += harness.md_table(["task", *peers], rows)
+    multitask = columns(results, "multitask")
+    rows = [[task, *(c[task] for c in multitask.values())] for task in mode.tasks]
+    rows.append(["**overall**", *(mean(c.values()) for c in multitask.values())])
+    runs = {label: results[label.split(",")[0]]["train"] for label in multitask}
+    rows.append(["final training loss", *(r["final_loss"] for r in runs.values())])
+    rows.append(["train wall time (min)", *(r["wall_s"] / 60 for r in runs.values())])
+    lines += harness.md_table(["task", *columns(results, "multitask")], rows)
     epochs = sorted({e for p in peers for e in results[p]["curve"]})
     if len(epochs) > 1:
         lines += ["", "## Multitask success (%) against training epochs", ""]
         rows = [[e, *(results[p]["curve"].get(e) for p in peers)] for e in epochs]
         lines += harness.md_table(["epochs", *peers], rows)
     lines += ["", f"## {mode.shots}-shot success on held-out tasks (%)", ""]
-    columns = {p: results[p]["fewshot"] for p in peers}
-    columns.update({f"{p}, no decoder fine-tuning": results[p]["fewshot_no_decoder_l1"] for p in peers
-                    if "fewshot_no_decoder_l1" in results[p]})
-    rows = [[task, *(c[task] for c in columns.values())] for task in mode.held_out]
-    rows.append(["**overall**", *(mean(c.values()) for c in columns.values())])
-    lines += harness.md_table(["task", *columns], rows)
+    fewshot = columns(results, "fewshot")
+    rows = [[task, *(c[task] for c in fewshot.values())] for task in mode.held_out]
+    rows.append(["**overall**", *(mean(c.values()) for c in fewshot.values())])
+    lines += harness.md_table(["task", *fewshot], rows)
     lines += ["", "## Targets", ""]
     lines += harness.md_table(["target", "measured", "met"], targets(results))
     lines += ["", f"Paper (QueST, ML45, 45 tasks x 100 demos, GPU): multitask {PAPER['multitask']} %, "
               f"5-shot {PAPER['fewshot']} %.", ""]
     return "\n".join(lines)
+
+
+def columns(results: dict, setting: str) -> dict[str, dict[str, float]]:
+    """Success per task of every peer, each peer followed by its variants ("peer, what changed")."""
+    out = {}
+    for peer, result in results.items():
+        out[peer] = result[setting]
+        for key, success in result["variants"][setting].items():
+            out[f"{peer}, {VARIANT_LABELS[key]}"] = success
+    return out
 
 
 def targets(results: dict) -> list[list[object]]:
@@ -226,10 +241,19 @@ def plot_curve(results: dict, path: Path) -> None:
     plt.close(fig)
 
 
+# QueST checkpoints are evaluated replanning after a quarter of their chunk (the paper's 8 of 32, quest_cpu.yaml's
+# 4 of 16), and as an ablation after half of it (quest_cpu.yaml's 8 of 16 before the medium run measured both).
+REPLAN = 4
+REPLAN_ABLATION = 2
+VARIANT_LABELS = {"replan_half": "replanning after half the chunk", "no_decoder_l1": "no decoder fine-tuning"}
+
+
 def run_peer(peer: str, mode: Mode, train_data: Path, shot_data: Path, work: Path) -> dict:
     """Multitask training (evaluated at every curve point), then few-shot fine-tuning of the final checkpoint."""
     spe, shot_spe = (harness.steps_per_epoch(d, mode.batch_size) for d in (train_data, shot_data))
+    quest = harness.base_peer(peer) == "quest"
     two_stage = harness.base_peer(peer).startswith("quest")
+    replan = REPLAN if quest else None
     total = (mode.tokenizer_epochs + mode.prior_epochs) * spe
     first_epoch = mode.tokenizer_epochs if two_stage else 0  # checkpoints before it hold an untrained prior
     print(f"... {peer}: multitask training, {total} steps", flush=True)
@@ -241,19 +265,29 @@ def run_peer(peer: str, mode: Mode, train_data: Path, shot_data: Path, work: Pat
     for step, checkpoint in harness.checkpoints(out).items():
         epoch = round(step / spe, 2)
         if epoch > first_epoch or step == total:
-            multitask = evaluate(checkpoint, mode.tasks, mode)
+            multitask = evaluate(checkpoint, mode.tasks, mode, replan)
             curve[epoch] = mean(multitask.values())
             print(f"    {peer} after {epoch} epochs: {multitask}", flush=True)
-    result = {"train": vars(trained), "multitask": multitask, "curve": curve}
-    variants = {"fewshot": True, **({"fewshot_no_decoder_l1": False}
-                                    if mode.ablate_decoder_finetune and harness.base_peer(peer) == "quest" else {})}
-    for key, decoder_finetune in variants.items():
+    result = {"train": vars(trained), "multitask": multitask, "curve": curve,
+              "variants": {"multitask": {}, "fewshot": {}}}
+    if quest:
+        result["variants"]["multitask"]["replan_half"] = evaluate(trained.checkpoint, mode.tasks, mode,
+                                                                  REPLAN_ABLATION)
+    runs = {"fewshot": True, **({"no_decoder_l1": False} if mode.ablate_decoder_finetune and quest else {})}
+    for key, decoder_finetune in runs.items():
         print(f"... {peer}: {mode.shots}-shot fine-tuning ({key})", flush=True)
         tuned = harness.train(finetune_args(peer, trained.checkpoint, decoder_finetune), shot_data,
-                              work / f"{peer}_{key}", mode.finetune_epochs * shot_spe, mode.batch_size, SEED)
-        result[key] = evaluate(tuned.checkpoint, mode.held_out, mode)
-        result[f"{key}_train"] = vars(tuned)
-        print(f"    {peer} {key}: {result[key]}", flush=True)
+                              work / f"{peer}_{'fewshot' if key == 'fewshot' else 'fewshot_' + key}",
+                              mode.finetune_epochs * shot_spe, mode.batch_size, SEED)
+        success = evaluate(tuned.checkpoint, mode.held_out, mode, replan)
+        if key == "fewshot":
+            result["fewshot"], result["finetune"] = success, vars(tuned)
+            if quest:
+                result["variants"]["fewshot"]["replan_half"] = evaluate(tuned.checkpoint, mode.held_out, mode,
+                                                                        REPLAN_ABLATION)
+        else:
+            result["variants"]["fewshot"][key] = success
+        print(f"    {peer} {key}: {success} {result['variants']['fewshot']}", flush=True)
     return result
 
 

@@ -28,14 +28,16 @@ def _run(script: str, tmp_path: Path, *args: str) -> dict:
 
 
 def test_metaworld_benchmark_smoke(tmp_path):
-    results = _run("metaworld_ml45.py", tmp_path, "--peers", "quest_vqbet", "--tasks", "reach-v3", "--held-out",
+    results = _run("metaworld_ml45.py", tmp_path, "--peers", "quest", "--tasks", "reach-v3", "--held-out",
                    "door-lock-v3", "--demos", "1", "--shots", "1", "--tokenizer-epochs", "1", "--prior-epochs", "2",
                    "--curve-every", "1", "--batch-size", "64", "--episodes", "1", "--episode-length", "5",
-                   "--finetune-epochs", "1")["results"]
-    assert set(results["quest_vqbet"]["multitask"]) == {"reach-v3"}
-    assert set(results["quest_vqbet"]["fewshot"]) == {"door-lock-v3"}
+                   "--finetune-epochs", "1")["results"]["quest"]
+    assert set(results["multitask"]) == {"reach-v3"} and set(results["fewshot"]) == {"door-lock-v3"}
     # The checkpoint at the end of the tokenizer stage (epoch 1) is skipped, epochs 2 and 3 are evaluated.
-    assert list(results["quest_vqbet"]["curve"]) == ["2.0", "3.0"]
+    assert list(results["curve"]) == ["2.0", "3.0"]
+    # QueST is also evaluated replanning after half its chunk (an ablation row).
+    assert set(results["variants"]["multitask"]["replan_half"]) == {"reach-v3"}
+    assert set(results["variants"]["fewshot"]["replan_half"]) == {"door-lock-v3"}
     assert (tmp_path / "metaworld_ml45_curve.png").is_file()
 
 
