@@ -237,7 +237,7 @@ def md_table(columns: list[str], rows: list[list[object]]) -> list[str]:
         if value is None:
             return "–"
         if isinstance(value, float):
-            return f"{value:.1f}" if abs(value) >= 1 else f"{value:.3g}"
+            return f"{value:.1f}" if abs(value) >= 1 or value == 0 else f"{value:.3g}"
         return str(value)
 
     return ["| " + " | ".join(columns) + " |", "|" + "|".join("---" for _ in columns) + "|",
