@@ -5,7 +5,8 @@
 #   3. evaluate it with lerobot-eval on the state-based MetaWorld env and print the success rates.
 # Budget: 5 tokenizer + 15 prior epochs of the ~9.7k recorded frames at batch 32 (1500 + 4500 steps). The
 # evaluation records its rollouts as a LeRobotDataset (--eval.recording=true) instead of rendering 10 videos,
-# which takes ~10x longer than the rollouts themselves with software OpenGL.
+# which takes ~10x longer than the rollouts themselves with software OpenGL; all episodes of a task run in one
+# batch (LeRobot 0.6.1's recording cannot take a second batch of the same task: its folders already exist).
 # Environment overrides: TASKS, EPISODES, STEPS, TOKENIZER_STEPS, EVAL_EPISODES, OUT.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -27,7 +28,7 @@ lerobot-train --policy="include configs/policy/quest_cpu.yaml" --policy.tokenize
   --output_dir="$OUT/train"
 lerobot-eval --policy.path="$OUT/train/checkpoints/last/pretrained_model" --policy.device=cpu \
   --env="include configs/env/metaworld_state.yaml" --env.task="$TASKS" \
-  --eval.n_episodes="$EVAL_EPISODES" --eval.batch_size=5 --eval.use_async_envs=false --eval.recording=true \
+  --eval.n_episodes="$EVAL_EPISODES" --eval.batch_size="$EVAL_EPISODES" --eval.use_async_envs=false --eval.recording=true \
   --output_dir="$OUT/eval"
 python - "$OUT/eval/eval_info.json" <<'PY'
 import json, sys
