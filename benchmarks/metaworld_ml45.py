@@ -138,7 +138,7 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
     runs = {label: results[label.split(",")[0]]["train"] for label in multitask}
     rows.append(["final training loss", *(r["final_loss"] for r in runs.values())])
     rows.append(["train wall time (min)", *(r["wall_s"] / 60 for r in runs.values())])
-    lines += harness.md_table(["task", *columns(results, "multitask")], rows)
+    lines += harness.md_table(["task", *multitask], rows)
     epochs = sorted({e for p in peers for e in results[p]["curve"]})
     if len(epochs) > 1:
         lines += ["", "## Multitask success (%) against training epochs", ""]
@@ -248,9 +248,9 @@ REPLAN_ABLATION = 2
 VARIANT_LABELS = {"replan_half": "replanning after half the chunk", "no_decoder_l1": "no decoder fine-tuning"}
 
 
-def run_peer(peer: str, mode: Mode, train_data: Path, shot_data: Path, work: Path) -> dict:
-    """Multitask training (evaluated at every curve point), then few-shot fine-tuning of the final checkpoint."""
-    spe, shot_spe = (harness.steps_per_epoch(d, mode.batch_size) for d in (train_data, shot_data))
+def run_peer(peer: str, mode: Mode, train_data: Path, shot_data: Path, work: Path, spe: int, shot_spe: int) -> dict:
+    """Multitask training (evaluated at every curve point), then few-shot fine-tuning of the final checkpoint;
+    `spe` / `shot_spe`: steps per epoch of the two datasets."""
     quest = harness.base_peer(peer) == "quest"
     two_stage = harness.base_peer(peer).startswith("quest")
     replan = REPLAN if quest else None
@@ -311,7 +311,7 @@ def main() -> None:
         meta = harness.machine_info(mode=args.mode, seed=SEED, eval_seed=EVAL_SEED, peers=args.peers,
                                     train_frames=harness.dataset_frames(train_data),
                                     budget=budget(mode, spe, shot_spe), **vars(mode))
-        results = {peer: run_peer(peer, mode, train_data, shot_data, work) for peer in args.peers}
+        results = {peer: run_peer(peer, mode, train_data, shot_data, work, spe, shot_spe) for peer in args.peers}
         harness.write_results(args.results_dir, name, meta, {"results": results}, markdown(meta, mode, results))
         plot(mode, results, args.results_dir / f"{name}.png")
         plot_curve(results, args.results_dir / f"{name}_curve.png")

@@ -17,7 +17,7 @@ import torchvision
 from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
 from torch import Tensor, nn
 
-from lerobot_quest.modules.features import ENV_STATE_KEY, STATE_KEY
+from lerobot_quest.modules.features import ENV_STATE_KEY, STATE_KEY, check_finite_stats
 
 
 # A dimension that varied less than this in the training data is centred but not scaled (it would be divided
@@ -39,6 +39,7 @@ class MinMaxNormalization(nn.Module):
         self.register_buffer("center", torch.zeros(dim))
         self.register_buffer("half_range", torch.ones(dim))
         if stats is not None:
+            check_finite_stats({key: stats}, [key])
             low, high = (_per_dim(key, stats, name, dim) for name in ("min", "max"))
             span = high - low
             self.center.copy_(torch.from_numpy((low + high) / 2))
@@ -58,8 +59,6 @@ def _per_dim(key: str, stats: Mapping, name: str, dim: int) -> np.ndarray:
                          f"feature has {dim} dimensions")
     pooled = value.reshape(-1, dim)
     value = pooled.min(0) if name == "min" else pooled.max(0)
-    if not np.isfinite(value).all():
-        raise ValueError(f"the dataset statistics of {key!r} are not finite ({name}: {value.tolist()})")
     return value.astype(np.float32)
 
 
