@@ -106,10 +106,11 @@ class TrainResult:
     wall_s: float
     final_loss: float | None  # the last logged training loss (averaged over the last log window)
     update_s: float | None  # median logged time of one update (forward, backward, optimizer)
+    data_s: float | None = None  # median logged time spent waiting for a batch
 
 
 def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, batch_size: int, seed: int,
-          log_freq: int = 50, save_freq: int | None = None) -> TrainResult:
+          log_freq: int = 50, save_freq: int | None = None, num_workers: int = 0) -> TrainResult:
     """One `lerobot-train` run (checkpoints every `save_freq` steps, default: the last only); its full log is
     kept beside `output_dir` as `<name>.train.log`. A finished run of the same command in the same place (a
     kept `--work-dir`) is reused, so an interrupted benchmark continues where it stopped."""
@@ -118,13 +119,15 @@ def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, b
     record = output_dir.parent / f"{output_dir.name}.result.json"
     cmd = [str(BIN / "lerobot-train"), *policy_args, f"--dataset.repo_id=local/{dataset.name}",
            f"--dataset.root={dataset}", f"--output_dir={output_dir}", f"--steps={steps}",
-           f"--batch_size={batch_size}", f"--save_freq={save_freq or steps}", f"--log_freq={log_freq}", "--num_workers=0",
+           f"--batch_size={batch_size}", f"--save_freq={save_freq or steps}", f"--log_freq={log_freq}",
+           f"--num_workers={num_workers}",
            f"--seed={seed}", "--wandb.enable=false", "--policy.device=cpu", "--policy.push_to_hub=false"]
     if record.is_file() and checkpoint.is_dir():
         saved = json.loads(record.read_text())
         if saved["command"] == cmd:
             print(f"    reusing the finished run {output_dir}", flush=True)
-            return TrainResult(checkpoint, saved["wall_s"], saved["final_loss"], saved["update_s"])
+            return TrainResult(checkpoint, saved["wall_s"], saved["final_loss"], saved["update_s"],
+                               saved.get("data_s"))
     if output_dir.exists():  # an unfinished run, or another command's: lerobot-train refuses to write over it
         shutil.rmtree(output_dir)
     start = time.perf_counter()
@@ -135,11 +138,11 @@ def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, b
     if proc.returncode != 0 or not checkpoint.is_dir():
         raise RuntimeError(f"lerobot-train failed ({proc.returncode}); see {log_path}:\n{text[-3000:]}")
     matches = list(_LOG_LINE.finditer(text))
-    updates = [float(m["updt"]) for m in matches]
+    updates, waits = [float(m["updt"]) for m in matches], [float(m["data"]) for m in matches]
     result = TrainResult(checkpoint, wall, float(matches[-1]["loss"]) if matches else None,
-                         statistics.median(updates) if updates else None)
+                         statistics.median(updates) if updates else None, statistics.median(waits) if waits else None)
     record.write_text(json.dumps({"command": cmd, "wall_s": result.wall_s, "final_loss": result.final_loss,
-                                  "update_s": result.update_s}, indent=2))
+                                  "update_s": result.update_s, "data_s": result.data_s}, indent=2))
     return result
 
 

@@ -43,13 +43,21 @@ KITCHEN_ENV_TASK = "microwave, kettle, light switch, slide cabinet, hinge cabine
 
 # --- the released layouts, in small -----------------------------------------------------------------------------
 
+# Two libero_goal tasks: (name, the instruction inside its released file, the string the env reports).
+LIBERO_TASKS = [("open_the_top_drawer_and_put_the_bowl_inside",
+                 "open the top layer of the drawer and put the bowl inside",
+                 "open the top drawer and put the bowl inside"),
+                ("put_the_wine_bottle_on_top_of_the_cabinet", "put the wine bottle on the top of the drawer",
+                 "put the wine bottle on top of the cabinet")]
+
+
 def write_libero(folder: Path, drop: str | None = None, short: str | None = None) -> Path:
-    """Two task files (LIBERO `create_dataset.py` layout), demos of LENGTHS[:2] and LENGTHS[2:]."""
+    """Two task files (LIBERO `create_dataset.py` layout, `<task>_demo.hdf5`), demos of LENGTHS[:2] and
+    LENGTHS[2:]."""
     folder.mkdir(parents=True)
     rng = _rng(1)
-    for index, (task, lengths) in enumerate([("put the bowl on the plate", LENGTHS[:2]),
-                                             ("open the top drawer", LENGTHS[2:])]):
-        with h5py.File(folder / f"task_{index}_demo.hdf5", "w") as handle:
+    for (name, task, _), lengths in zip(LIBERO_TASKS, [LENGTHS[:2], LENGTHS[2:]], strict=True):
+        with h5py.File(folder / f"{name}_demo.hdf5", "w") as handle:
             data = handle.create_group("data")
             data.attrs["problem_info"] = json.dumps({"problem_name": "libero_tabletop_manipulation",
                                                      "domain_name": "tabletop", "language_instruction": task})
@@ -152,7 +160,7 @@ SOURCES = {"libero": lambda tmp: write_libero(tmp / "libero"),
 EXPECTED = {  # feature -> shape, fps, task strings per episode
     "libero": ({"observation.images.image": (IMAGE, IMAGE, 3), "observation.images.image2": (IMAGE, IMAGE, 3),
                 "observation.state": (8,), "action": (7,)}, 20,
-               ["put the bowl on the plate"] * 2 + ["open the top drawer"]),
+               [LIBERO_TASKS[0][2]] * 2 + [LIBERO_TASKS[1][2]]),
     "pusht-zarr": ({"observation.image": (96, 96, 3), "observation.state": (2,), "action": (2,)}, 10,
                    ["Push the T-shaped block onto the T-shaped target."] * 3),
     "vqbet-kitchen": ({"observation.state": (30,), "action": (9,)}, 12, KITCHEN_TASK_STRINGS),
@@ -189,7 +197,9 @@ def converted(tmp_path_factory) -> dict[str, tuple[Path, Path]]:
     for fmt, write in SOURCES.items():
         source = write(tmp)
         root = tmp / "datasets" / fmt.replace("-", "_")
-        convert(fmt, source, root, **({"task_from_completions": True} if fmt == "vqbet-kitchen" else {}))
+        flags = {"vqbet-kitchen": {"task_from_completions": True},
+                 "libero": {"video": False}}.get(fmt, {})  # PNG: frames compared exactly (video: test_libero.py)
+        convert(fmt, source, root, **flags)
         out[fmt] = (source, root)
     return out
 
@@ -226,7 +236,7 @@ def test_libero_frames_equal_lerobot_env_observations_after_its_processor(conver
     dataset = LeRobotDataset(f"local/{root.name}", root=root)
     step = 4
     frame = dataset[LENGTHS[0] + step]  # task 0, demo_1
-    with h5py.File(source / "task_0_demo.hdf5") as handle:
+    with h5py.File(source / f"{LIBERO_TASKS[0][0]}_demo.hdf5") as handle:
         obs = {key: value[step] for key, value in handle["data/demo_1/obs"].items()}
         action = handle["data/demo_1/actions"][step]
     batch = lambda x: np.asarray(x)[None]  # noqa: E731  (a vector env of one)
@@ -336,8 +346,8 @@ def _corrupt_zarr(store: Path, name: str) -> Path:
 
 BAD_INPUTS = {
     # corrupt / unreadable
-    "libero-not-hdf5": ("libero", lambda t: _corrupt(write_libero(t / "l") / "task_1_demo.hdf5"),
-                        r"task_1_demo\.hdf5: cannot open LIBERO demonstration file as HDF5"),
+    "libero-not-hdf5": ("libero", lambda t: _corrupt(write_libero(t / "l") / f"{LIBERO_TASKS[1][0]}_demo.hdf5"),
+                        rf"{LIBERO_TASKS[1][0]}_demo\.hdf5: cannot open LIBERO demonstration file as HDF5"),
     "minari-truncated-file": ("minari-kitchen", lambda t: _truncate(write_minari_kitchen(t / "m") / "data" /
                                                                     "main_data.hdf5"),
                               r"main_data\.hdf5: cannot open Minari dataset file as HDF5"),
@@ -353,14 +363,14 @@ BAD_INPUTS = {
     "pusht-ends-past-data": ("pusht-zarr", lambda t: write_pusht(t / "p.zarr", ends=[12, 27, 40]),
                              r"p\.zarr: 'meta/episode_ends' ends at step 40 but 'data/action' has 37"),
     "libero-obs-shorter-than-actions": ("libero", lambda t: write_libero(t / "l", short="gripper_states"),
-                                        r"task_0_demo\.hdf5: 'data/demo_0/obs/gripper_states' has 11 steps but "
-                                        r"'data/demo_0/actions' has 12"),
+                                        rf"{LIBERO_TASKS[0][0]}_demo\.hdf5: 'data/demo_0/obs/gripper_states' has 11 "
+                                        r"steps but 'data/demo_0/actions' has 12"),
     "minari-actions-mismatch": ("minari-kitchen", lambda t: write_minari_kitchen(t / "m", extra_action=True),
                                 r"main_data\.hdf5: 'episode_0/observations/observation' has 13 steps and "
                                 r"'episode_0/actions' 13"),
     # mislabelled
     "libero-missing-camera": ("libero", lambda t: write_libero(t / "l", drop="eye_in_hand_rgb"),
-                              r"task_0_demo\.hdf5: missing dataset 'data/demo_0/obs/eye_in_hand_rgb'"),
+                              rf"{LIBERO_TASKS[0][0]}_demo\.hdf5: missing dataset 'data/demo_0/obs/eye_in_hand_rgb'"),
     "minari-missing-actions": ("minari-kitchen", lambda t: write_minari_kitchen(t / "m", drop_actions_of=1),
                                r"main_data\.hdf5: missing dataset 'episode_1/actions'"),
     "kitchen-wrong-obs-dim": ("vqbet-kitchen", lambda t: write_relay_kitchen(t / "k", obs_dim=59),

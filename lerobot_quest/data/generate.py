@@ -41,6 +41,8 @@ class GenerateConfig:
     # "state" or "pixels_state" (adds an image_size^2 camera: MetaWorld's corner2, the maze's top-down view).
     obs_type: str = "state"
     image_size: int = 128
+    # pixels_state: store the camera as video (decoded frame by frame in training) rather than PNG in the rows.
+    video: bool = True
     overwrite: bool = False
 
 
@@ -58,7 +60,7 @@ def generate(cfg: GenerateConfig):
                                       cfg.obs_type, cfg.image_size)
         fps, features, robot_type = 80, metaworld_features(cfg.obs_type, cfg.image_size), "sawyer"
     dataset = write_dataset(cfg.root, cfg.repo_id, fps=fps, features=features, episodes=episodes,
-                            overwrite=cfg.overwrite, robot_type=robot_type)
+                            overwrite=cfg.overwrite, robot_type=robot_type, video=cfg.video)
     logging.info("wrote %d episodes (%d frames) to %s", dataset.num_episodes, dataset.num_frames, cfg.root)
     return dataset
 

@@ -145,13 +145,18 @@ def env_frame(obs: dict[str, np.ndarray], action: np.ndarray, task: str) -> Fram
 
 
 def write_dataset(root: Path, repo_id: str, fps: int, features: dict, episodes: Iterable[list[Frame]],
-                  overwrite: bool = False, robot_type: str | None = None,
+                  overwrite: bool = False, robot_type: str | None = None, video: bool = True,
                   sources: Iterable[Path] = ()) -> LeRobotDataset:
     """Write episodes (lists of frames with a 'task' string) and return the finished dataset, loaded from disk.
-    `sources`: the files or folders the episodes are read from, which `root` must not contain."""
+    `video`: the "image" features are stored as video, which training decodes frame by frame, instead of as PNG
+    in the parquet rows, which LeRobot decodes whole for every row an action chunk touches. `sources`: the files
+    or folders the episodes are read from, which `root` must not contain."""
+    if video:
+        features = {key: {**spec, "dtype": "video"} if spec["dtype"] == "image" else spec
+                    for key, spec in features.items()}
     with atomic_dataset_dir(root, overwrite, sources) as staging:
         dataset = LeRobotDataset.create(repo_id=repo_id, fps=fps, features=features, root=staging,
-                                        robot_type=robot_type, use_videos=False, image_writer_threads=0)
+                                        robot_type=robot_type, use_videos=video, image_writer_threads=0)
         n_episodes = 0
         try:
             for episode in episodes:

@@ -40,6 +40,17 @@ def check_finite_stats(stats: Mapping | None, keys: Iterable[str]) -> None:
                     f"dataset (or drop the episodes that hold them) and recompute its statistics")
 
 
+def with_time_axis(batch: dict[str, Tensor], features: Mapping, n_obs_steps: int) -> dict[str, Tensor]:
+    """A training batch with every observation as (B, n_obs_steps, *shape). LeRobot's dataset returns a
+    single-frame query of a video feature without its time axis ((B, C, H, W)), and its other features with it
+    ((B, 1, ...)); the axis is put back here."""
+    if n_obs_steps != 1:
+        return batch
+    missing = {key: value.unsqueeze(1) for key, value in batch.items()
+               if key in features and isinstance(value, Tensor) and value.dim() == 1 + len(features[key].shape)}
+    return {**batch, **missing} if missing else batch
+
+
 def check_shapes(batch: Mapping[str, Tensor], features: Mapping, keys: Iterable[str], lead: int,
                  source: str = "the policy") -> None:
     """Each `batch[key]` is `lead` batch/time axes followed by the shape the policy was built for; a mismatch

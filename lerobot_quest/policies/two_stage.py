@@ -10,7 +10,7 @@ from lerobot.optim.optimizers import AdamWConfig
 from torch import Tensor
 
 from lerobot_quest.modules.distributed import check_replicas, world_size
-from lerobot_quest.modules.features import ACTION_KEY, check_finite_stats
+from lerobot_quest.modules.features import ACTION_KEY, check_finite_stats, with_time_axis
 from lerobot_quest.modules.rng import new_seed, seeded_step
 from lerobot_quest.optim import TwoStageCosineSchedulerConfig
 from lerobot_quest.tokenizers import ActionTokenizer, make_tokenizer
@@ -106,6 +106,7 @@ class TwoStageMixin:
             check_replicas(self, f"step {step}" + (" (end of the tokenizer stage)" if stage_switch else ""))
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        batch = with_time_axis(batch, self.config.input_features, self.config.n_obs_steps)
         if not self.training:
             loss, metrics = self._loss(batch)
         else:

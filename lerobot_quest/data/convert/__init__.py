@@ -27,7 +27,7 @@ from lerobot_quest.data.convert.inputs import ConvertInputError
 # format -> (module, config class, converter, the extras it needs). A format's module is imported only when it
 # is chosen, so each format needs only its own extras.
 FORMATS = {
-    "libero": ("libero", "LiberoConvertConfig", "convert_libero", "convert"),
+    "libero": ("libero", "LiberoConvertConfig", "convert_libero", "libero"),
     "vqbet-kitchen": ("vqbet_kitchen", "RelayKitchenConvertConfig", "convert_relay_kitchen", "convert,kitchen"),
     "vqbet-ant": ("vqbet_ant", "AntConvertConfig", "convert_ant", "convert"),
     "pusht-zarr": ("pusht", "PushTConvertConfig", "convert_pusht", "convert"),

@@ -26,6 +26,10 @@ class ConvertConfig:
     repo_id: str = "local/converted"
     # Replace an existing dataset at `root` (only once the new one is complete).
     overwrite: bool = False
+    # Store camera frames as video (AV1 mp4, LeRobot's layout for its hosted datasets): training decodes only the
+    # frames it asks for. false: PNG inside the parquet rows, which LeRobot decodes for every step of an action
+    # chunk (BENCHMARKS.md, data loading).
+    video: bool = True
 
 
 def optional_import(module: str, extra: str):

@@ -3,9 +3,12 @@
 The files are what LIBERO's `scripts/create_dataset.py` writes: per demo `actions` (T, 7) and `obs/` with
 `agentview_rgb`, `eye_in_hand_rgb` (T, H, W, 3) uint8 in robosuite's image convention (OpenGL: upside down),
 `ee_pos` (T, 3), `ee_ori` (T, 3, axis-angle), `gripper_states` (T, 2), ...; the `data` group's `problem_info`
-attribute is JSON with the `language_instruction`. After LeRobot's `LiberoProcessorStep` the env gives
-`observation.images.image` / `image2` rotated by 180 degrees and `observation.state` = [eef pos (3),
-eef axis-angle (3), gripper qpos (2)] (8); this converter writes exactly that, at the 20 Hz control rate.
+attribute is JSON with the BDDL's `language_instruction`, which is not the string LeRobot's env reports for the
+task (`task.language` of LIBERO's registry, made from the task's name): the dataset's task strings are the
+registry's, found by the task name (`bddl_file_name`'s stem, else the file name without `_demo.hdf5`). After
+LeRobot's `LiberoProcessorStep` the env gives `observation.images.image` / `image2` rotated by 180 degrees and
+`observation.state` = [eef pos (3), eef axis-angle (3), gripper qpos (2)] (8); this converter writes exactly
+that, at the 20 Hz control rate.
 Images keep the files' resolution (128x128 in the released data): evaluate with
 `--env.observation_height=128 --env.observation_width=128`.
 """
@@ -24,6 +27,7 @@ from tqdm import tqdm
 from lerobot_quest.data.convert.inputs import (ConvertConfig, ConvertInputError, check_finite, check_length,
                                                check_shape, hdf5_item, open_hdf5, read_array)
 from lerobot_quest.data.writer import Frame, episode_frames, write_dataset
+from lerobot_quest.envs.libero import LIBERO_SUITES, task_languages
 
 LIBERO_FPS = 20
 ACTION_DIM = 7
@@ -38,6 +42,10 @@ STATE_PARTS = {"ee_pos": 3, "ee_ori": 3, "gripper_states": 2}
 class LiberoConvertConfig(ConvertConfig):
     # A LIBERO task file (`<task>_demo.hdf5`) or a folder: every `*.hdf5` in it becomes part of one dataset.
     input: Path = Path("data/libero_90")
+    # Where the task strings come from: "registry" (the string `--env.type=libero` reports, so `lerobot-eval` finds
+    # the task) or "file" (the file's own BDDL instruction: for tasks outside LIBERO's suites, which that env cannot
+    # evaluate).
+    task_strings: str = "registry"
 
 
 @dataclass
@@ -65,7 +73,10 @@ def _input_files(path: Path) -> list[Path]:
     return [path]
 
 
-def _language_instruction(data, source: Path) -> str:
+TASK_STRING_SOURCES = ("registry", "file")
+
+
+def _file_instruction(data, source: Path) -> str:
     if "problem_info" not in data.attrs:
         raise ConvertInputError(f"{source}: missing attribute 'data.attrs[problem_info]'")
     try:
@@ -76,6 +87,26 @@ def _language_instruction(data, source: Path) -> str:
     if isinstance(instruction, list):  # some LIBERO files store it as a list of words
         instruction = " ".join(instruction)
     return str(instruction).strip()
+
+
+def task_name(data, source: Path) -> str:
+    """The task's name in LIBERO's registry: the BDDL file's stem the file was made from, else the file's name as
+    released (`<task>_demo.hdf5`)."""
+    bddl = data.attrs.get("bddl_file_name")
+    if bddl is not None:
+        return Path(bddl.decode() if isinstance(bddl, bytes) else str(bddl)).stem
+    return source.stem.removesuffix("_demo")
+
+
+def _task_string(data, source: Path, languages: dict[str, str] | None) -> str:
+    if languages is None:
+        return _file_instruction(data, source)
+    name = task_name(data, source)
+    if name not in languages:
+        raise ConvertInputError(f"{source}: task {name!r} is not in LIBERO's suites {list(LIBERO_SUITES)}, so "
+                                f"--env.type=libero cannot evaluate it; pass --task_strings=file to keep the file's "
+                                f"own instruction")
+    return languages[name]
 
 
 def _image_flip(data) -> tuple[slice, ...]:
@@ -94,13 +125,14 @@ def _demo_keys(data, source: Path) -> list[str]:
     return sorted(keys, key=lambda key: int(key.split("_")[1]))
 
 
-def scan_libero(files: list[Path]) -> tuple[list[_Demo], tuple[int, int, int]]:
-    """Check every demo's keys, shapes and lengths before anything is written."""
+def scan_libero(files: list[Path], languages: dict[str, str] | None) -> tuple[list[_Demo], tuple[int, int, int]]:
+    """Check every demo's keys, shapes and lengths before anything is written; `languages`: task name -> task
+    string (None: the files' own instructions)."""
     demos, image_shape = [], None
     for source in files:
         with open_hdf5(source, "LIBERO demonstration file") as handle:
             data = hdf5_item(handle, "data", source, kind="group")
-            task = _language_instruction(data, source)
+            task = _task_string(data, source, languages)
             for key in _demo_keys(data, source):
                 demo = data[key]
                 actions = hdf5_item(demo, "actions", source)
@@ -149,7 +181,10 @@ def libero_episodes(demos: list[_Demo]) -> Iterator[list[Frame]]:
 
 
 def convert_libero(cfg: LiberoConvertConfig):
-    demos, image_shape = scan_libero(_input_files(Path(cfg.input)))
+    if cfg.task_strings not in TASK_STRING_SOURCES:
+        raise ConvertInputError(f"--task_strings must be one of {TASK_STRING_SOURCES}, got {cfg.task_strings!r}")
+    languages = task_languages() if cfg.task_strings == "registry" else None
+    demos, image_shape = scan_libero(_input_files(Path(cfg.input)), languages)
     return write_dataset(cfg.root, cfg.repo_id, fps=LIBERO_FPS, features=libero_features(image_shape),
-                         episodes=libero_episodes(demos), overwrite=cfg.overwrite,
+                         episodes=libero_episodes(demos), overwrite=cfg.overwrite, video=cfg.video,
                          sources=[cfg.input], robot_type="panda")

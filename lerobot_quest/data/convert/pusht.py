@@ -138,5 +138,5 @@ def convert_pusht(cfg: PushTConvertConfig):
     arrays, ends = scan_pusht(cfg)
     image_shape = tuple(arrays["img"].shape[1:]) if "img" in arrays else None
     return write_dataset(cfg.root, cfg.repo_id, fps=PUSHT_FPS, features=pusht_features(cfg.obs_type, image_shape),
-                         episodes=pusht_episodes(arrays, ends, cfg), overwrite=cfg.overwrite,
+                         episodes=pusht_episodes(arrays, ends, cfg), overwrite=cfg.overwrite, video=cfg.video,
                          sources=[cfg.input], robot_type="2d pointer")

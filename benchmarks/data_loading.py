@@ -1,0 +1,141 @@
+"""Data loading against update time in `lerobot-train`, by how a converted LIBERO dataset stores its cameras.
+
+LeRobot asks for an action chunk (QueST: 32 steps) with every sample. With the frames stored as PNG inside the
+parquet rows, its query formats the whole row of every one of those steps, so each sample decodes both
+cameras' PNGs 32 times; stored as video, only the frames asked for are decoded (by torchcodec, which needs the
+system's FFmpeg libraries, or PyAV). Each row loads the same converted files (recorded from LeRobot's `libero`
+env: `lerobot_quest.envs.libero.record_release_file`, two 128x128 cameras) with QueST's query (one frame, a
+32-step action chunk): the time one process takes per sample, then, training QueST with the LIBERO preset at
+2 workers, the medians of lerobot-train's logged `data_s` (waiting for a batch) and `updt_s`.
+
+    .venv/bin/python benchmarks/data_loading.py            # quick: 2 tasks x 5 episodes x 100 steps, 40 updates
+    .venv/bin/python benchmarks/data_loading.py --train-steps 100
+
+Needs the [libero] extra and `lerobot-quest-libero-setup`. Writes benchmarks/results/data_loading.{md,json}.
+"""
+
+from __future__ import annotations
+
+import random
+import shutil
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import harness
+import yaml
+from lerobot.datasets.factory import resolve_delta_timestamps
+from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+
+from lerobot_quest.policies.quest.configuration_quest import QuestConfig
+from lerobot_quest.tokenizers.fsq import FSQTokenizerConfig
+
+SEED = 0
+SUITE = "libero_spatial"
+PRESET = harness.CONFIGS / "policy" / "quest_libero.yaml"
+
+
+@dataclass(frozen=True)
+class Mode:
+    tasks: int
+    episodes: int  # per task
+    episode_steps: int
+    train_steps: int
+    batch_size: int
+    workers: int
+    timed_samples: int  # samples loaded one by one in this process, per row
+
+
+MODES = {"quick": Mode(tasks=2, episodes=5, episode_steps=100, train_steps=40, batch_size=32, workers=2,
+                       timed_samples=96)}
+# Run name -> (row name, dataset, video backend); dataset -> lerobot-quest-convert flags.
+DATASETS = {"png": ["--video=false"], "video": []}
+STORAGE = {
+    "png": ("PNG in parquet rows", "png", None),
+    "video_torchcodec": ("video, torchcodec", "video", "torchcodec"),
+    "video_pyav": ("video, PyAV", "video", "pyav"),
+}
+
+
+def record(folder: Path, mode: Mode) -> Path:
+    from libero.libero import benchmark
+
+    from lerobot_quest.envs.libero import record_release_file
+
+    suite = benchmark.get_benchmark_dict()[SUITE]()
+    for task_id in range(mode.tasks):
+        path = folder / f"{suite.get_task(task_id).name}_demo.hdf5"
+        if not path.is_file():  # a kept --work-dir reuses its recordings
+            print(f"recording {path.name}", flush=True)
+            record_release_file(path.with_suffix(".partial"), SUITE, task_id, mode.episodes, mode.episode_steps,
+                                seed=SEED + task_id).rename(path)
+    return folder
+
+
+def convert(files: Path, root: Path, flags: list[str]) -> float:
+    if root.exists():
+        shutil.rmtree(root)
+    start = time.perf_counter()
+    subprocess.run([str(harness.BIN / "lerobot-quest-convert"), "libero", f"--input={files}", f"--root={root}",
+                    f"--repo_id=local/{root.name}", *flags], check=True, env=harness.ENV, capture_output=True)
+    return time.perf_counter() - start
+
+
+def sample_ms(root: Path, backend: str | None, samples: int) -> float:
+    """Milliseconds per `dataset[i]` with the preset's query, over seeded random frames (after one warm-up)."""
+    preset = yaml.safe_load(PRESET.read_text())
+    tokenizer = {key: value for key, value in preset["tokenizer"].items() if key != "type"}
+    policy = QuestConfig(n_obs_steps=preset["n_obs_steps"], tokenizer=FSQTokenizerConfig(**tokenizer))
+    meta = LeRobotDatasetMetadata(f"local/{root.name}", root=root)
+    dataset = LeRobotDataset(f"local/{root.name}", root=root, video_backend=backend,
+                             delta_timestamps=resolve_delta_timestamps(policy, meta))
+    indices = random.Random(SEED).sample(range(len(dataset)), samples + 1)
+    dataset[indices[0]]
+    start = time.perf_counter()
+    for index in indices[1:]:
+        dataset[index]
+    return (time.perf_counter() - start) / samples * 1000
+
+
+def folder_mb(root: Path) -> float:
+    return sum(f.stat().st_size for f in root.rglob("*") if f.is_file()) / 2**20
+
+
+def main() -> None:
+    parser = harness.mode_parser(__doc__, MODES)
+    parser.add_argument("--work-dir", type=Path, default=None, help="keep recordings and runs here")
+    args = parser.parse_args()
+    mode = harness.resolve_mode(args, MODES)
+    work = args.work_dir or Path(tempfile.mkdtemp(prefix="data_loading_"))
+    files = record(work / "files", mode)
+    policy = [f"--policy=include {PRESET}", f"--policy.tokenizer_steps={mode.train_steps // 2}"]
+    convert_s = {dataset: convert(files, work / f"libero_{dataset}", flags) for dataset, flags in DATASETS.items()}
+    rows, data = [], {}
+    for slug, (name, dataset, backend) in STORAGE.items():
+        root = work / f"libero_{dataset}"
+        load_ms = sample_ms(root, backend, mode.timed_samples)
+        print(f"{name}: {load_ms:.1f} ms per sample; training", flush=True)
+        flags = [f"--dataset.video_backend={backend}"] if backend else []
+        result = harness.train([*policy, *flags], root, work / f"run_{slug}", mode.train_steps,
+                               mode.batch_size, SEED, log_freq=5, num_workers=mode.workers)
+        data[name] = {"sample_ms": load_ms, "convert_s": convert_s[dataset], "dataset_mb": folder_mb(root),
+                      "data_s": result.data_s, "update_s": result.update_s, "wall_s": result.wall_s}
+        rows.append([name, load_ms, load_ms * mode.batch_size / 1000, result.data_s, result.update_s,
+                     folder_mb(root), convert_s[dataset]])
+    meta = harness.machine_info(mode=args.mode, **vars(mode), frames=harness.dataset_frames(root))
+    markdown = "\n".join([
+        "# Data loading: converted LIBERO, QueST (quest_libero.yaml), two 128x128 cameras", "",
+        harness.meta_line(meta), "",
+        f"{mode.tasks} tasks x {mode.episodes} episodes x {mode.episode_steps} steps. ms/sample: one process, "
+        f"{mode.timed_samples} random frames with QueST's query (1 frame + 32 actions); batch s = {mode.batch_size} "
+        f"of them. data_s / updt_s: medians of lerobot-train's log (every 5 of {mode.train_steps} updates, batch "
+        f"{mode.batch_size}, {mode.workers} workers).", "",
+        *harness.md_table(["storage", "ms/sample", "batch s (1 process)", "data_s", "updt_s", "dataset MB",
+                           "convert s"], rows), ""])
+    harness.write_results(args.results_dir, "data_loading", meta, data, markdown)
+
+
+if __name__ == "__main__":
+    main()
