@@ -185,3 +185,18 @@ def test_quest_trains_on_converted_libero_and_lerobot_eval_runs_each_task(conver
     info = load_json(eval_dir / "eval_info.json")
     assert info["overall"]["n_episodes"] == len(TASK_IDS), info["overall"]
     assert sorted(int(entry["task_id"]) for entry in info["per_task"]) == list(TASK_IDS), info["per_task"]
+
+
+def test_data_loading_benchmark_smoke(release_files, tmp_path):
+    """The smallest run of benchmarks/data_loading.py, on this module's files (its numbers are not tested)."""
+    import subprocess
+    import sys
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "data_loading.py"
+    subprocess.run([sys.executable, str(script), "--files", str(release_files), "--presets", "quest_cpu.yaml",
+                    "--cpu-steps", "2", "--batch-size", "2", "--timed-samples", "2", "--results-dir", str(tmp_path)],
+                   check=True, capture_output=True, timeout=900)
+    rows = load_json(tmp_path / "data_loading.json")
+    # torchcodec's rows too where FFmpeg is installed
+    assert {"quest_cpu.yaml, PNG in parquet rows", "quest_cpu.yaml, video, PyAV"} <= set(rows)
+    assert all(rows[name]["sample_ms"] > 0 and rows[name]["update_s"] > 0 for name in rows if name != "meta")

@@ -333,3 +333,19 @@ def test_presets_build_a_policy(name):
     paper = name != "quest_cpu"
     assert (config.color_jitter, config.random_shift) == ((0.3, 2) if paper else (0.0, 2))
 
+
+
+def test_a_video_frame_without_its_time_axis_trains_as_with_it():
+    """LeRobot drops the time axis of a one-frame video query ((B, C, H, W)) but keeps the state's ((B, 1, ...))."""
+    inputs = {**CAMERAS, **STATE}
+    batch = training_batch(inputs)
+    squeezed = {**batch, **{key: batch[key][:, 0] for key in CAMERAS}}
+    losses = []
+    for given in (batch, squeezed):
+        policy = tiny_policy(inputs, tokenizer_steps=0)
+        policy.eval()
+        losses.append(policy.forward(given)[0])
+    assert torch.equal(*losses)
+    with pytest.raises(ValueError, match="observation.images.front"):  # any other shape is still refused
+        tiny_policy(inputs, tokenizer_steps=0).forward({**batch, "observation.images.front": batch[
+            "observation.images.front"][:, 0, :, :16]})
