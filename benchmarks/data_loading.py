@@ -87,15 +87,18 @@ def convert(files: Path, root: Path, flags: list[str]) -> float:
 
 
 def sample_ms(root: Path, backend: str | None, samples: int, preset_file: str) -> float:
-    """Milliseconds per `dataset[i]` with the preset's query, over seeded random frames (after one warm-up)."""
+    """Milliseconds per `dataset[i]` with the preset's query, over seeded random frames, after a warm-up pass over
+    as many (the first reads of a freshly written dataset are several times slower)."""
     policy = draccus.parse(PreTrainedConfig, config_path=harness.CONFIGS / "policy" / preset_file, args=[])
     meta = LeRobotDatasetMetadata(f"local/{root.name}", root=root)
     dataset = LeRobotDataset(f"local/{root.name}", root=root, video_backend=backend,
                              delta_timestamps=resolve_delta_timestamps(policy, meta))
-    indices = random.Random(SEED).sample(range(len(dataset)), samples + 1)
-    dataset[indices[0]]
+    warmup, indices = random.Random(SEED).sample(range(len(dataset)), samples), \
+        random.Random(SEED + 1).sample(range(len(dataset)), samples)
+    for index in warmup:
+        dataset[index]
     start = time.perf_counter()
-    for index in indices[1:]:
+    for index in indices:
         dataset[index]
     return (time.perf_counter() - start) / samples * 1000
 
