@@ -78,7 +78,8 @@ def codebook_usage(name: str, policy, dataset) -> dict[str, float]:
     """Fraction of each residual layer's codes that the dataset's action chunks use, and distinct code tuples."""
     if name == "quest_vqbet":
         tokenizer = policy.tokenizer
-        codes = tokenizer.encode(action_chunks(dataset, tokenizer.chunk_size)).reshape(-1, tokenizer.num_quantizers)
+        layers = len(set(tokenizer.token_layers))  # flat codes are block-major, layer-minor
+        codes = tokenizer.encode(action_chunks(dataset, tokenizer.chunk_size)).reshape(-1, layers)
         size = tokenizer.codebook_size
     else:  # LeRobot's VQ-VAE sees MIN_MAX-normalised actions (its ACTION normalisation mode)
         stats = dataset.meta.stats["action"]

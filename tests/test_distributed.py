@@ -21,7 +21,9 @@ from tests.conftest import BIN, TINY_QUEST, eval_on_metaworld, load_json, run_cl
 from tests.test_quest_vqbet import TINY_VQBET
 
 RANKS = 2
+# State-dict keys of the first residual layer (the checkpoint layout, not the library's attributes).
 CODEBOOK = "rvq.layers.0._codebook.embed"
+CLUSTER_SIZE = "layers.0._codebook.cluster_size"
 
 
 # ---- two-process lerobot-train runs ----------------------------------------------------------------------
@@ -99,11 +101,10 @@ def _worker(rank: int, store: str, results: str) -> None:
         torch.manual_seed(100 + rank)  # each rank samples on its own, as under lerobot-train
         tokenizer.compute_loss(torch.rand(8, 4, 3) * 2 - 1)
         # Then a narrow band of actions, different per rank: most codes fall below the revival threshold.
-        codebook = tokenizer.rvq.layers[0]._codebook
         for step in range(2):
             tokenizer.compute_loss(torch.full((8, 4, 3), 0.5 - rank) + 0.01 * torch.randn(8, 4, 3))
-        sizes = codebook.cluster_size
-        outcome["expired"] = int((sizes < sizes.mean() * codebook.dead_code_threshold_ratio).sum())
+        sizes = ema_state(tokenizer)[CLUSTER_SIZE]
+        outcome["expired"] = int((sizes < sizes.mean() * tokenizer.config.dead_code_threshold).sum())
         tokenizer.compute_loss(torch.rand(8, 4, 3) * 2 - 1)  # revives the expired codes
         outcome["checked"] = check_replicas(tokenizer, "step 3")
 
@@ -164,8 +165,7 @@ def test_distributed_ema_update_equals_one_process_on_the_whole_batch(gloo_resul
         for name, value in ema_state(whole).items():
             torch.testing.assert_close(outcome["ema"][name], value, rtol=1e-5, atol=1e-6, msg=f"rank {rank} {name}")
     # Without the all-reduce a rank would have applied its own half only, which is a different update.
-    assert not torch.allclose(ema_state(one_half)["layers.0._codebook.cluster_size"],
-                              ema_state(whole)["layers.0._codebook.cluster_size"])
+    assert not torch.allclose(ema_state(one_half)[CLUSTER_SIZE], ema_state(whole)[CLUSTER_SIZE])
 
 
 # ---- mixed precision -------------------------------------------------------------------------------------
@@ -184,7 +184,7 @@ def test_quantisers_under_bf16_autocast_equal_float32():
 
     def quantiser_outputs():
         return [*fsq.quantize_latents(fsq_latents), fsq.codes_to_latents(fsq_codes),
-                *rvq._quantize(rvq_latents, freeze=True), rvq.codes_to_latents(rvq_codes)]
+                *rvq.quantize_latents(rvq_latents), rvq.codes_to_latents(rvq_codes)]
 
     reference = quantiser_outputs()
     with torch.autocast("cpu", dtype=torch.bfloat16):

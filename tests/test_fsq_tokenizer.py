@@ -46,15 +46,15 @@ def test_codes_in_range_and_round_trip_through_indices():
     codes = tokenizer.encode(torch.randn(16, 32, 3) * 3)
     assert codes.dtype == torch.long and codes.shape == (16, 8)
     assert int(codes.min()) >= 0 and int(codes.max()) < tokenizer.codebook_size
-    quantized, _ = tokenizer._quantize(torch.randn(16, 32, 3))
+    quantized = tokenizer.quantized(torch.randn(16, 32, 3))
     assert torch.allclose(tokenizer.decode(tokenizer.encode(torch.zeros(1, 32, 3))),
-                          tokenizer.decode_latents(tokenizer._quantize(torch.zeros(1, 32, 3))[0]), atol=1e-5)
+                          tokenizer.decode_latents(tokenizer.quantized(torch.zeros(1, 32, 3))), atol=1e-5)
     assert quantized.shape == (16, 8, 32)
 
 
 def test_decoded_action_does_not_depend_on_later_queries():
     tokenizer = make()
-    quantized, _ = tokenizer._quantize(torch.rand(2, 32, 3))
+    quantized = tokenizer.quantized(torch.rand(2, 32, 3))
     full = tokenizer.decode_latents(quantized)
     for t in (1, 9, 20):
         assert torch.allclose(tokenizer.decode_latents(quantized, n_steps=t), full[:, :t], atol=1e-5)

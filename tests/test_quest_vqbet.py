@@ -179,10 +179,10 @@ def test_gradients_pass_straight_through_the_quantiser():
     library's default rotation trick, whose |code| / |residual| scaling exploded gradients on layer 2."""
     tokenizer = tiny_tokenizer().train()
     latents = torch.randn(8, 1, 16, requires_grad=True)
-    quantized, _, _ = tokenizer._quantize(latents)
+    quantized, _ = tokenizer.quantize_latents(latents)
     weights = torch.randn_like(quantized)
     (quantized * weights).sum().backward()
-    torch.testing.assert_close(latents.grad, tokenizer.num_quantizers * weights)
+    torch.testing.assert_close(latents.grad, tokenizer.config.num_quantizers * weights)
 
 
 def test_quantisers_stay_float32_under_autocast():

@@ -3,6 +3,12 @@
 A tokenizer maps a normalised action chunk (B, chunk_size, action_dim) to a flat sequence of
 `tokens_per_chunk` integer codes, each in [0, codebook_size), and back. Priors only ever see that flat code
 sequence, so any tokenizer works under any prior (the QueST paper's FSQ-vs-VQ ablation is a config switch).
+
+What a policy may use is declared here: `encode`, `decode`, `compute_loss`, the sizes (`codebook_size`,
+`tokens_per_chunk`, `token_steps`, `token_layers`, `prefix_codes`), `normalize` / `unnormalize` and
+`fine_tunable_decoder`. A tokenizer implements the four steps `encode` and `decode` are made of (`_latents`,
+`quantize_latents`, `codes_to_latents`, `decode_latents`) and registers itself once with `register_tokenizer`;
+the checks of actions and codes are the base's.
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ from lerobot_quest.tokenizers.normalization import ActionNormalization
 
 CONFIG_NAME = "config.json"
 WEIGHTS_NAME = "model.safetensors"
-# Bump when a saved tokenizer's config or weight layout changes; older versions are listed in `_upgrade`.
+# Bump when a saved tokenizer's config or weight layout changes; `from_pretrained` refuses other versions.
 FORMAT_VERSION = 1
 
 
@@ -66,7 +72,9 @@ def full_precision(tensor: Tensor) -> torch.autocast:
 
 
 class ActionTokenizer(nn.Module, abc.ABC):
-    """Base class: `encode`, `decode`, `compute_loss`, sizes, and save/load/push of config + safetensors."""
+    """Base class: `encode`, `decode`, `compute_loss`, sizes, and save/load/push of config + safetensors.
+
+    `config_class` is set by `register_tokenizer`."""
 
     config_class: ClassVar[type[ActionTokenizerConfig]]
 
@@ -105,11 +113,10 @@ class ActionTokenizer(nn.Module, abc.ABC):
         """Quantiser depth of each code (0 = primary); all 0 for single-layer quantisers."""
         return [0] * self.tokens_per_chunk
 
-    @abc.abstractmethod
     def encode(self, actions: Tensor) -> Tensor:
         """Raw actions (B, chunk_size, action_dim) -> codes (B, tokens_per_chunk) long."""
+        return self.quantize_latents(self._latents(actions))[1].long()
 
-    @abc.abstractmethod
     def decode(self, codes: Tensor, n_steps: int | None = None) -> Tensor:
         """Codes (B, tokens_per_chunk) long -> raw actions (B, chunk_size, action_dim), float32 also under autocast
         (environments and lerobot-eval take float32 actions).
@@ -117,6 +124,36 @@ class ActionTokenizer(nn.Module, abc.ABC):
         With `n_steps`, only the first n_steps actions (B, n_steps, action_dim), from only the first
         `prefix_codes(n_steps)` codes (more are accepted and ignored): exactly the prefix of the full decoding.
         """
+        latents = self.codes_to_latents(self.codes_to_decode(codes, n_steps))
+        return self.unnormalize(self.decode_latents(latents, n_steps).float())
+
+    def quantized(self, actions: Tensor) -> Tensor:
+        """Raw actions -> the quantised vectors (B, n, dim) the decoder reads (for inspection plots)."""
+        return self.quantize_latents(self._latents(actions))[0]
+
+    @abc.abstractmethod
+    def _latents(self, actions: Tensor) -> Tensor:
+        """Raw actions (B, chunk_size, action_dim) -> encoder latents (B, n, dim); checks (`check_actions`) and
+        normalises them first."""
+
+    @abc.abstractmethod
+    def quantize_latents(self, latents: Tensor) -> tuple[Tensor, Tensor]:
+        """Latents -> (quantised vectors (B, n, dim), codes (B, tokens_per_chunk)), in float32 also under
+        autocast (`full_precision`); never moves a trained codebook."""
+
+    @abc.abstractmethod
+    def codes_to_latents(self, codes: Tensor) -> Tensor:
+        """Leading codes, as checked by `codes_to_decode` -> their quantised vectors (B, n, dim), in float32."""
+
+    @abc.abstractmethod
+    def decode_latents(self, latents: Tensor, n_steps: int | None = None) -> Tensor:
+        """Quantised vectors (B, n, dim) -> normalised actions (B, n_steps or chunk_size, action_dim); a prefix
+        of `n_steps` needs only the vectors of the first `prefix_codes(n_steps)` codes."""
+
+    @abc.abstractmethod
+    def fine_tunable_decoder(self) -> nn.Module:
+        """The decoder layers that few-shot fine-tuning may train (QueST, paper Eq. 7); the rest of the
+        tokenizer, its quantiser included, stays frozen."""
 
     def prefix_codes(self, n_steps: int) -> int:
         """How many leading codes the first `n_steps` decoded actions depend on; a policy that executes only
@@ -141,10 +178,6 @@ class ActionTokenizer(nn.Module, abc.ABC):
                 raise ValueError(f"{self.config.type} tokenizer: codes must lie in [0, {self.codebook_size}) "
                                  f"(its codebook size), got values in [{low}, {high}]")
         return codes
-
-    @abc.abstractmethod
-    def quantized(self, actions: Tensor) -> Tensor:
-        """Raw actions -> the quantised token vectors (B, n, dim) the decoder reads (for inspection plots)."""
 
     @abc.abstractmethod
     def compute_loss(self, actions: Tensor, action_is_pad: Tensor | None = None) -> tuple[Tensor, dict[str, float]]:
@@ -245,10 +278,12 @@ class ActionTokenizer(nn.Module, abc.ABC):
 _TOKENIZER_CLASSES: dict[type[ActionTokenizerConfig], type[ActionTokenizer]] = {}
 
 
-def register_tokenizer(config_cls: type[ActionTokenizerConfig]):
-    """Class decorator pairing a tokenizer with its config class."""
+def register_tokenizer(name: str, config_cls: type[ActionTokenizerConfig]):
+    """Class decorator, the one registration of a tokenizer: its config class becomes the draccus choice `name`
+    (`--policy.tokenizer.type=name`, the `type` of a saved config) and `make_tokenizer` builds it."""
 
     def wrap(tokenizer_cls: type[ActionTokenizer]) -> type[ActionTokenizer]:
+        ActionTokenizerConfig.register_subclass(name)(config_cls)
         tokenizer_cls.config_class = config_cls
         _TOKENIZER_CLASSES[config_cls] = tokenizer_cls
         return tokenizer_cls

@@ -29,7 +29,6 @@ from lerobot_quest.tokenizers.base import (ActionTokenizer, ActionTokenizerConfi
                                            register_tokenizer)
 
 
-@ActionTokenizerConfig.register_subclass("fsq")
 @dataclass
 class FSQTokenizerConfig(ActionTokenizerConfig):
     """Paper sizes: T=32, downsampling 4 (8 tokens), FSQ levels [8, 5, 5, 5] (1000 codes)."""
@@ -96,7 +95,7 @@ class CausalConvBlock(nn.Module):
         return self.act(y)
 
 
-@register_tokenizer(FSQTokenizerConfig)
+@register_tokenizer("fsq", FSQTokenizerConfig)
 class FSQSkillTokenizer(ActionTokenizer):
     config: FSQTokenizerConfig
 
@@ -130,13 +129,14 @@ class FSQSkillTokenizer(ActionTokenizer):
         x = self.convs(self.action_proj(self.normalize(actions)).transpose(1, 2)).transpose(1, 2)
         return self.encoder(x + self.positions[: x.shape[1]])
 
-    def _quantize(self, actions: Tensor) -> tuple[Tensor, Tensor]:
-        return self.quantize_latents(self._latents(actions))
-
     def quantize_latents(self, latents: Tensor) -> tuple[Tensor, Tensor]:
         """FSQ (projections, bound, rounding) in float32, also under autocast: (code vectors, codes)."""
         with full_precision(latents):
             return self.fsq(latents.float())
+
+    def fine_tunable_decoder(self) -> nn.Module:
+        """The cross-attention decoder transformer (not the action head)."""
+        return self.decoder
 
     def prefix_codes(self, n_steps: int) -> int:
         """Self-attention over the decoded steps is causal, so a prefix needs all codes only when every step
@@ -146,23 +146,12 @@ class FSQSkillTokenizer(ActionTokenizer):
             return -(-n_steps // self.config.downsample_factor)
         return all_codes
 
-    def decode_latents(self, codes: Tensor, n_steps: int | None = None) -> Tensor:
-        """Normalised actions from quantised code vectors (B, n, hidden); `n_steps` < chunk_size decodes only
-        a prefix, which needs only the first `prefix_codes(n_steps)` code vectors."""
+    def decode_latents(self, latents: Tensor, n_steps: int | None = None) -> Tensor:
+        """Fixed sinusoidal queries cross-attend to the code vectors (B, n, hidden)."""
         n_steps = self.chunk_size if n_steps is None else n_steps
-        queries = self.positions[:n_steps].expand(codes.shape[0], -1, -1)
-        mask = None if self.memory_mask is None else self.memory_mask[:n_steps, : codes.shape[1]]
-        return self.action_head(self.decoder(queries, memory=codes, memory_mask=mask))
-
-    def encode(self, actions: Tensor) -> Tensor:
-        return self._quantize(actions)[1].long()
-
-    def quantized(self, actions: Tensor) -> Tensor:
-        return self._quantize(actions)[0]
-
-    def decode(self, codes: Tensor, n_steps: int | None = None) -> Tensor:
-        latents = self.codes_to_latents(self.codes_to_decode(codes, n_steps))
-        return self.unnormalize(self.decode_latents(latents, n_steps).float())
+        queries = self.positions[:n_steps].expand(latents.shape[0], -1, -1)
+        mask = None if self.memory_mask is None else self.memory_mask[:n_steps, : latents.shape[1]]
+        return self.action_head(self.decoder(queries, memory=latents, memory_mask=mask))
 
     def codes_to_latents(self, codes: Tensor) -> Tensor:
         """Codes (B, n) -> their code vectors (B, n, hidden), in float32 also under autocast."""
@@ -170,7 +159,7 @@ class FSQSkillTokenizer(ActionTokenizer):
             return self.fsq.indices_to_codes(codes)
 
     def compute_loss(self, actions: Tensor, action_is_pad: Tensor | None = None) -> tuple[Tensor, dict[str, float]]:
-        quantized, codes = self._quantize(actions)
+        quantized, codes = self.quantize_latents(self._latents(actions))
         error = (self.decode_latents(quantized) - self.normalize(actions)).abs()
         if action_is_pad is not None:
             valid = (~action_is_pad).unsqueeze(-1).to(error.dtype)

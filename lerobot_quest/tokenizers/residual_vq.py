@@ -53,7 +53,6 @@ from lerobot_quest.tokenizers.base import (ActionTokenizer, ActionTokenizerConfi
                                            register_tokenizer)
 
 
-@ActionTokenizerConfig.register_subclass("rvq")
 @dataclass
 class ResidualVQTokenizerConfig(ActionTokenizerConfig):
     """Defaults: VQ-BeT on PushT (chunk 5, one block, 2 layers of 16 codes, latent 512, hidden 128).
@@ -140,7 +139,7 @@ def _dead_code_kwargs(ratio: float) -> dict:
     return {"dead_code_threshold_ratio": ratio}
 
 
-@register_tokenizer(ResidualVQTokenizerConfig)
+@register_tokenizer("rvq", ResidualVQTokenizerConfig)
 class ResidualVQTokenizer(ActionTokenizer):
     config: ResidualVQTokenizerConfig
 
@@ -162,10 +161,6 @@ class ResidualVQTokenizer(ActionTokenizer):
     @property
     def codebook_size(self) -> int:
         return self.config.codebook_size
-
-    @property
-    def num_quantizers(self) -> int:
-        return self.config.num_quantizers
 
     @property
     def tokens_per_chunk(self) -> int:
@@ -192,46 +187,36 @@ class ResidualVQTokenizer(ActionTokenizer):
         self.check_actions(actions)
         return self.encoder(self.normalize(actions).reshape(actions.shape[0], self.n_blocks, -1))
 
-    def _quantize(self, latents: Tensor, mask: Tensor | None = None,
-                  freeze: bool = False) -> tuple[Tensor, Tensor, Tensor]:
+    def _residual_vq(self, latents: Tensor, mask: Tensor | None = None,
+                     freeze: bool = False) -> tuple[Tensor, Tensor, Tensor]:
         """Residual VQ in float32: (quantised latents, indices (B, n_blocks, Q), per-layer commitment (Q,))."""
         with full_precision(latents):
             return self.rvq(latents.float(), mask=mask, freeze_codebook=freeze)
 
-    def decode_latents(self, latents: Tensor) -> Tensor:
-        """(B, n, latent) latents of the first n blocks -> normalised actions (B, n * block_size, A)."""
-        return self.decoder(latents).reshape(latents.shape[0], -1, self.action_dim)
+    def quantize_latents(self, latents: Tensor) -> tuple[Tensor, Tensor]:
+        quantized, indices, _ = self._residual_vq(latents, freeze=True)
+        return quantized, indices.reshape(latents.shape[0], self.tokens_per_chunk)
+
+    def decode_latents(self, latents: Tensor, n_steps: int | None = None) -> Tensor:
+        """The latents of the first n blocks (B, n, latent), each decoded on its own."""
+        return self.decoder(latents).reshape(latents.shape[0], -1, self.action_dim)[:, :n_steps]
 
     def codes_to_latents(self, codes: Tensor) -> Tensor:
-        """(B, n * num_quantizers) codes of the first n blocks -> (B, n, latent) sums of their code vectors."""
-        q = self.config.num_quantizers
-        if codes.dim() != 2 or codes.shape[1] % q or not 0 < codes.shape[1] <= self.tokens_per_chunk:
-            raise ValueError(f"rvq tokenizer: codes of leading blocks have shape (B, n * {q}) with n <= "
-                             f"{self.n_blocks}, got {tuple(codes.shape)}")
-        if codes.numel() and (int(codes.min()) < 0 or int(codes.max()) >= self.codebook_size):
-            raise ValueError(f"codes must lie in [0, {self.codebook_size}), got values in "
-                             f"[{int(codes.min())}, {int(codes.max())}]")
-        indices = codes.view(codes.shape[0], -1, q)
+        """Codes of the first n blocks (B, n * num_quantizers) -> (B, n, latent) sums of their code vectors."""
+        indices = codes.view(codes.shape[0], -1, self.config.num_quantizers)
         with full_precision(codes):
             return self.rvq.get_output_from_indices(indices)
 
+    def fine_tunable_decoder(self) -> nn.Module:
+        """The decoder MLP."""
+        return self.decoder
+
     # ---- interface -------------------------------------------------------------------------------------
-
-    def encode(self, actions: Tensor) -> Tensor:
-        _, indices, _ = self._quantize(self._latents(actions), freeze=True)
-        return indices.reshape(actions.shape[0], self.tokens_per_chunk).long()
-
-    def quantized(self, actions: Tensor) -> Tensor:
-        return self._quantize(self._latents(actions), freeze=True)[0]
 
     def prefix_codes(self, n_steps: int) -> int:
         """Blocks are decoded independently: a prefix needs the codes of the blocks it overlaps."""
         super().prefix_codes(n_steps)  # checks n_steps
         return -(-n_steps // self.block_size) * self.config.num_quantizers
-
-    def decode(self, codes: Tensor, n_steps: int | None = None) -> Tensor:
-        actions = self.decode_latents(self.codes_to_latents(self.codes_to_decode(codes, n_steps)))
-        return self.unnormalize(actions[:, :n_steps].float())
 
     def compute_loss(self, actions: Tensor, action_is_pad: Tensor | None = None) -> tuple[Tensor, dict[str, float]]:
         """L1 reconstruction (normalised units) x recon_loss_weight + commitment; the EMA codebook updates and
@@ -251,7 +236,7 @@ class ResidualVQTokenizer(ActionTokenizer):
                 return zero, {"recon_l1": 0.0, "commitment": 0.0, "codebook_usage": 0.0}
             if block_mask.all():
                 block_mask = None
-        quantized, indices, commitment = self._quantize(latents, block_mask)
+        quantized, indices, commitment = self._residual_vq(latents, block_mask)
         error = (self.decode_latents(quantized.to(latents.dtype)) - self.normalize(actions)).abs()
         if step_valid is not None:
             weight = step_valid.unsqueeze(-1).to(error.dtype)
