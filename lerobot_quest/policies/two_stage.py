@@ -1,33 +1,79 @@
 """What both policies share: a tokenizer trained (stage 1) or loaded frozen, then a prior (stage 2), in one
-`lerobot-train` run whose stage is a checkpointed step counter."""
+`lerobot-train` run whose stage is a checkpointed step counter.
+
+`TwoStageConfig` declares and checks the tokenizer, stage and optimiser fields; `TwoStageMixin` runs the stages:
+the tokenizer's own loss in stage 1, then the frozen tokenizer's codes as the targets of the policy's
+`_prior_loss`. A new policy subclasses both and writes its prior, nothing else.
+"""
 
 from __future__ import annotations
 
+import abc
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.configs.types import NormalizationMode
 from lerobot.optim.optimizers import AdamWConfig
-from torch import Tensor
+from torch import Tensor, nn
 
 from lerobot_quest.modules.distributed import check_replicas, world_size
 from lerobot_quest.modules.features import ACTION_KEY, check_finite_stats
+from lerobot_quest.modules.observation import check_observation_normalization
 from lerobot_quest.modules.rng import new_seed, seeded_step
 from lerobot_quest.optim import TwoStageCosineSchedulerConfig
-from lerobot_quest.tokenizers import ActionTokenizer, make_tokenizer
+from lerobot_quest.tokenizers import ActionTokenizer, ActionTokenizerConfig, FSQTokenizerConfig, make_tokenizer
 from lerobot_quest.tokenizers.base import check_finite_weights, load_weights
 from lerobot_quest.tokenizers.normalization import ActionNormalization
 from lerobot_quest.tokenizers.pretrained import load_frozen_tokenizer
 
 
-class TwoStageConfigMixin:
-    """Mix into a PreTrainedConfig (before it in the bases) with fields `tokenizer`, `tokenizer_path`,
-    `tokenizer_steps`, `n_obs_steps`, `replica_check_freq` and the `optimizer_*` / `scheduler_min_lr_ratio`
-    presets."""
+@dataclass
+class TwoStageConfig(PreTrainedConfig):
+    """The fields, presets and checks both policies share; a policy config subclasses it, declares its prior's
+    fields, redeclares the defaults it changes (these are QueST's) and implements `_validate_policy`."""
+
+    # Actions executed from each predicted chunk before predicting again (QueST: 8 of 32, as in the paper).
+    n_action_steps: int = 8
+    # LeRobot's normaliser leaves everything raw: the tokenizer normalises actions with the statistics it was
+    # trained with (`tokenizer.normalization`), and the observation encoder min-maxes observation.state /
+    # environment_state with the statistics of the dataset the policy was first trained on, kept in its
+    # weights, so fine-tuning on another dataset (`--policy.path`, which swaps LeRobot's statistics for the new
+    # dataset's) feeds the pretrained model what it learned on. STATE and ENV must stay IDENTITY.
+    normalization_mapping: dict[str, NormalizationMode] = field(default_factory=lambda: {
+        "VISUAL": NormalizationMode.IDENTITY,
+        "STATE": NormalizationMode.IDENTITY,
+        "ENV": NormalizationMode.IDENTITY,
+        "ACTION": NormalizationMode.IDENTITY,
+    })
+
+    # ---- stage 1: action tokenizer ----
+    # Tokenizer architecture; `--policy.tokenizer.type=fsq|rvq` picks one, `--policy.tokenizer.<field>` sizes it.
+    tokenizer: ActionTokenizerConfig = field(default_factory=FSQTokenizerConfig)
+    # Directory or Hub id of a trained tokenizer: it is loaded frozen and stage 1 is skipped.
+    tokenizer_path: str | None = None
+    # Optimizer steps spent on stage 1 at the start of a run (ignored with tokenizer_path or --policy.path).
+    tokenizer_steps: int = 5000
+
+    # ---- optimisation (AdamW; cosine to lr * min_lr_ratio within each stage, `two_stage_cosine`) ----
+    optimizer_lr: float = 1e-4
+    optimizer_betas: tuple[float, float] = (0.9, 0.999)
+    optimizer_weight_decay: float = 1e-4
+    optimizer_grad_clip_norm: float = 100.0
+    scheduler_min_lr_ratio: float = 0.1
+
+    # ---- multi-process training (torchrun / accelerate) ----
+    # With several processes, compare a digest of every parameter and buffer across processes every this many
+    # optimizer steps (and always at the end of the tokenizer stage); a difference stops training naming the
+    # tensor. 0: only at the stage switch. One check costs about one pass over the weights.
+    replica_check_freq: int = 1000
 
     @property
-    def trains_tokenizer(self) -> bool:
-        """Whether this run starts with stage 1: not when the tokenizer comes from a path or a checkpoint."""
-        return self.tokenizer_path is None and self.pretrained_path is None and self.tokenizer_steps > 0
+    def tokenizer_stage_steps(self) -> int:
+        """Optimizer steps of stage 1 in a policy's life (counted by its `training_step`): none when the tokenizer
+        comes trained from `tokenizer_path`."""
+        return 0 if self.tokenizer_path is not None else self.tokenizer_steps
 
     @property
     def observation_delta_indices(self) -> list[int]:
@@ -42,8 +88,25 @@ class TwoStageConfigMixin:
                            weight_decay=self.optimizer_weight_decay, grad_clip_norm=self.optimizer_grad_clip_norm)
 
     def get_scheduler_preset(self) -> TwoStageCosineSchedulerConfig:
-        return TwoStageCosineSchedulerConfig(stage1_steps=self.tokenizer_steps if self.trains_tokenizer else 0,
-                                             min_lr_ratio=self.scheduler_min_lr_ratio)
+        # A run that starts from a checkpoint (--policy.path) schedules no tokenizer stage.
+        stage1_steps = 0 if self.pretrained_path is not None else self.tokenizer_stage_steps
+        return TwoStageCosineSchedulerConfig(stage1_steps=stage1_steps, min_lr_ratio=self.scheduler_min_lr_ratio)
+
+    def validate_features(self) -> None:
+        """Check the config and the dataset's features; the policy calls this when it is built."""
+        self.tokenizer.validate()
+        if self.n_obs_steps < 1:
+            raise ValueError(f"policy.n_obs_steps must be >= 1, got {self.n_obs_steps}")
+        if not 1 <= self.n_action_steps <= self.tokenizer.chunk_size:
+            raise ValueError(f"policy.n_action_steps ({self.n_action_steps}) must be between 1 and "
+                             f"policy.tokenizer.chunk_size ({self.tokenizer.chunk_size})")
+        self._validate_actions()
+        check_observation_normalization(self.type, self.normalization_mapping)
+        self._validate_policy()
+
+    @abc.abstractmethod
+    def _validate_policy(self) -> None:
+        """Check the policy's own fields and which observation features it needs; raise ValueError naming one."""
 
     def _validate_actions(self) -> None:
         """The step counts are not negative, the dataset has an action feature, and the tokenizer's action_dim
@@ -63,9 +126,13 @@ class TwoStageConfigMixin:
                              f"({self.tokenizer.action_dim},)")
 
 
-class TwoStageMixin:
-    """Mix into a PreTrainedPolicy (before it in the bases) whose config has `tokenizer`, `tokenizer_path` and
-    `tokenizer_steps`; the policy implements `_loss(batch)`."""
+class TwoStageMixin(abc.ABC):
+    """Mix into a PreTrainedPolicy (before it in the bases) whose config is a `TwoStageConfig`. The core owns
+    the stages: the tokenizer's loss in stage 1, its target codes and its freezing in stage 2. A policy
+    implements `_training_chunks` (check a training batch, return its action chunks) and `_prior_loss`."""
+
+    # Whether the tokenizer trains (stage 1) or is frozen (stage 2), as last applied; None until the first forward.
+    _tokenizer_trains: bool | None = None
 
     def _init_two_stage(self, dataset_meta) -> ActionTokenizer:
         """Build `self.tokenizer` and the stage buffers. A fresh policy with `tokenizer_path` loads that tokenizer
@@ -92,7 +159,34 @@ class TwoStageMixin:
 
     @property
     def in_tokenizer_stage(self) -> bool:
-        return self.config.tokenizer_path is None and int(self.training_step) < self.config.tokenizer_steps
+        """The one stage predicate: stage 1 for the first `config.tokenizer_stage_steps` optimizer steps."""
+        return int(self.training_step) < self.config.tokenizer_stage_steps
+
+    def _tokenizer_modules_tuned_in_stage2(self) -> list[nn.Module]:
+        """Parts of the frozen tokenizer that the prior's loss trains (none by default)."""
+        return []
+
+    def _apply_stage(self) -> None:
+        """Unfreeze the tokenizer for stage 1 or freeze it for stage 2, once per stage (also when a checkpoint
+        or a resumed run starts in stage 2)."""
+        trains = self.in_tokenizer_stage
+        if trains == self._tokenizer_trains:
+            return
+        self._tokenizer_trains = trains
+        self.tokenizer.requires_grad_(trains)
+        for module in self._tokenizer_modules_tuned_in_stage2():
+            module.requires_grad_(True)
+        self.train(self.training)
+
+    def train(self, mode: bool = True):
+        """`nn.Module.train`, except that a frozen tokenizer stays in eval mode (no dropout in its target codes,
+        no codebook updates) but for the parts stage 2 tunes (lerobot-train calls this before every step)."""
+        super().train(mode)
+        if mode and self._tokenizer_trains is False:
+            self.tokenizer.eval()
+            for module in self._tokenizer_modules_tuned_in_stage2():
+                module.train()
+        return self
 
     def update(self) -> None:
         """Called by lerobot-train after every optimizer step, on every process. With several processes, the
@@ -101,11 +195,12 @@ class TwoStageMixin:
         if world_size() == 1:
             return
         step, freq = int(self.training_step), self.config.replica_check_freq
-        stage_switch = self.config.tokenizer_path is None and step == self.config.tokenizer_steps
+        stage_switch = step == self.config.tokenizer_stage_steps
         if stage_switch or (freq > 0 and step % freq == 0):
             check_replicas(self, f"step {step}" + (" (end of the tokenizer stage)" if stage_switch else ""))
 
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        self._apply_stage()
         if not self.training:
             loss, metrics = self._loss(batch)
         else:
@@ -120,6 +215,29 @@ class TwoStageMixin:
                 f"{stage} ({shown}); stopping rather than training on it (the last saved checkpoint is unaffected). "
                 f"Check the data for extreme values, or lower the learning rate")
         return loss, metrics
+
+    def _loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+        chunks, pad = self._training_chunks(batch)
+        if self.in_tokenizer_stage:
+            flat_pad = None if pad is None else pad.flatten(0, -2)
+            loss, metrics = self.tokenizer.compute_loss(chunks.flatten(0, -3), flat_pad)
+            return loss, {"stage": 1, **metrics}
+        loss, metrics = self._prior_loss(batch, chunks, pad)
+        return loss, {"stage": 2, **metrics}
+
+    @abc.abstractmethod
+    def _training_chunks(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor | None]:
+        """Check a training batch; return the action chunks its loss reads, (..., chunk_size, action_dim), and
+        their `action_is_pad` (..., chunk_size) or None."""
+
+    @abc.abstractmethod
+    def _prior_loss(self, batch: dict[str, Tensor], chunks: Tensor, pad: Tensor | None) -> tuple[Tensor, dict]:
+        """Stage-2 loss and metrics; the targets are `self._target_codes(chunks)`."""
+
+    def _target_codes(self, chunks: Tensor) -> Tensor:
+        """The frozen tokenizer's codes of action chunks (..., chunk_size, action_dim): (..., tokens_per_chunk)."""
+        with torch.no_grad():
+            return self.tokenizer.encode(chunks.flatten(0, -3)).unflatten(0, chunks.shape[:-2])
 
     @classmethod
     def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):

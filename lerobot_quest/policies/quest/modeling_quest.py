@@ -113,26 +113,21 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
         return [{"params": [p for p in params if id(p) not in no_decay]},
                 {"params": [p for p in params if id(p) in no_decay], "weight_decay": 0.0}]
 
-    def _loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
+    def _training_chunks(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor | None]:
         if ACTION_KEY not in batch:
             raise KeyError("quest.forward needs batch['action'] (the dataset has no 'action' feature?)")
         check_shapes(batch, self.config.input_features, self.observation_encoder.keys, lead=2)
         check_finite(batch, [ACTION_KEY, *self.observation_encoder.keys])
-        actions, action_is_pad = batch[ACTION_KEY], batch.get("action_is_pad")
-        if self.in_tokenizer_stage:
-            self.tokenizer.requires_grad_(True)
-            loss, metrics = self.tokenizer.compute_loss(actions, action_is_pad)
-            return loss, {"stage": 1, **metrics}
+        return batch[ACTION_KEY], batch.get("action_is_pad")
 
-        self.tokenizer.eval()
-        self.tokenizer.requires_grad_(False)
-        with torch.no_grad():
-            codes = self.tokenizer.encode(actions)
+    def _prior_loss(self, batch: dict[str, Tensor], actions: Tensor, action_is_pad: Tensor | None
+                    ) -> tuple[Tensor, dict]:
+        codes = self._target_codes(actions)
         logits = self.prior(self._context(batch), codes)
         token_valid = self._valid_tokens(action_is_pad, codes)
         ce = F.cross_entropy(logits.flatten(0, 1).float(), codes.flatten(), reduction="none").view_as(codes)
         loss = (ce * token_valid).sum() / token_valid.sum().clamp(min=1)
-        metrics = {"stage": 2, "prior_ce": loss.item(),
+        metrics = {"prior_ce": loss.item(),
                    "code_accuracy": ((logits.argmax(-1) == codes).float() * token_valid).sum().item()
                    / token_valid.sum().clamp(min=1).item()}
         if self.config.decoder_l1_weight > 0:
@@ -140,6 +135,10 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
             loss = loss + self.config.decoder_l1_weight * l1
             metrics["decoder_l1"] = l1.item()
         return loss, metrics
+
+    def _tokenizer_modules_tuned_in_stage2(self) -> list[nn.Module]:
+        """With decoder_l1_weight > 0, the tokenizer's decoder layers (paper Eq. 7)."""
+        return [self.tokenizer.fine_tunable_decoder()] if self.config.decoder_l1_weight > 0 else []
 
     def _valid_tokens(self, action_is_pad: Tensor | None, codes: Tensor) -> Tensor:
         """A code counts unless its whole block of actions lies past the end of the episode."""
@@ -153,9 +152,6 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
 
         Gradients reach only the tokenizer's decoder layers (sampling is not differentiable).
         """
-        decoder = self.tokenizer.decoder
-        decoder.train()
-        decoder.requires_grad_(True)
         sampled = torch.multinomial(logits.detach().flatten(0, 1).float().softmax(-1), 1).view(logits.shape[:2])
         decoded = self.tokenizer.normalize(self.tokenizer.decode(sampled))
         error = (decoded - self.tokenizer.normalize(actions)).abs().mean(-1)

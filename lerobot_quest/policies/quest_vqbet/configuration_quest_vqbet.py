@@ -22,10 +22,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from lerobot.configs.policies import PreTrainedConfig
-from lerobot.configs.types import FeatureType, NormalizationMode
+from lerobot.configs.types import FeatureType
 
-from lerobot_quest.modules.observation import check_observation_normalization
-from lerobot_quest.policies.two_stage import TwoStageConfigMixin
+from lerobot_quest.policies.two_stage import TwoStageConfig
 from lerobot_quest.tokenizers import ActionTokenizerConfig, ResidualVQTokenizerConfig
 
 OBSERVATION_TYPES = (FeatureType.VISUAL, FeatureType.STATE, FeatureType.ENV)
@@ -33,7 +32,7 @@ OBSERVATION_TYPES = (FeatureType.VISUAL, FeatureType.STATE, FeatureType.ENV)
 
 @PreTrainedConfig.register_subclass("quest_vqbet")
 @dataclass
-class QuestVQBeTConfig(TwoStageConfigMixin, PreTrainedConfig):
+class QuestVQBeTConfig(TwoStageConfig):
     # ---- inputs / outputs ----
     # Observation window: frames t-n+1..t, one token each. Every window position predicts the chunk that
     # starts there (the authors' sequence-to-sequence training); acting uses the last position's chunk.
@@ -46,23 +45,9 @@ class QuestVQBeTConfig(TwoStageConfigMixin, PreTrainedConfig):
     # Input features (dataset keys) read as goal observations instead of as part of the observation window;
     # see `modeling_quest_vqbet` for their shapes. Empty: unconditional.
     goal_features: list[str] = field(default_factory=list)
-    # LeRobot's normaliser leaves everything raw: the tokenizer normalises actions with the statistics it was
-    # trained with (`tokenizer.normalization`), and the observation encoder min-maxes observation.state /
-    # environment_state with the statistics of the dataset the policy was first trained on, kept in its
-    # weights, so fine-tuning on another dataset (`--policy.path`, which swaps LeRobot's statistics for the new
-    # dataset's) feeds the pretrained model what it learned on. STATE and ENV must stay IDENTITY.
-    normalization_mapping: dict[str, NormalizationMode] = field(default_factory=lambda: {
-        "VISUAL": NormalizationMode.IDENTITY,
-        "STATE": NormalizationMode.IDENTITY,
-        "ENV": NormalizationMode.IDENTITY,
-        "ACTION": NormalizationMode.IDENTITY,
-    })
 
-    # ---- stage 1: action tokenizer ----
+    # ---- stage 1: action tokenizer (fields documented in TwoStageConfig) ----
     tokenizer: ActionTokenizerConfig = field(default_factory=ResidualVQTokenizerConfig)
-    # Directory or Hub id of a trained tokenizer: loaded frozen, stage 1 is skipped.
-    tokenizer_path: str | None = None
-    # Optimizer steps spent on stage 1 at the start of a run (ignored with tokenizer_path or --policy.path).
     tokenizer_steps: int = 20000
 
     # ---- stage 2: GPT and heads ----
@@ -104,28 +89,13 @@ class QuestVQBeTConfig(TwoStageConfigMixin, PreTrainedConfig):
     # AdamW for the GPT and heads (the authors: 5.5e-5, weight decay 2e-4) and for the tokenizer in stage 1
     # (the authors' VQ-VAE: 1e-3, 1e-4); both follow the two-stage schedule, constant at min_lr_ratio 1.
     optimizer_lr: float = 5.5e-5
-    optimizer_betas: tuple[float, float] = (0.9, 0.999)
     optimizer_weight_decay: float = 2e-4
     optimizer_tokenizer_lr: float = 1e-3
     optimizer_tokenizer_weight_decay: float = 1e-4
     optimizer_grad_clip_norm: float = 10.0
     scheduler_min_lr_ratio: float = 1.0
 
-    # ---- multi-process training (torchrun / accelerate) ----
-    # With several processes, compare a digest of every parameter and buffer across processes every this many
-    # optimizer steps (and always at the end of the tokenizer stage); a difference stops training naming the
-    # tensor. 0: only at the stage switch. One check costs about one pass over the weights.
-    replica_check_freq: int = 1000
-
-    def validate_features(self) -> None:
-        """Check the config and the dataset's features; called when the policy is built."""
-        self.tokenizer.validate()
-        chunk = self.tokenizer.chunk_size
-        if self.n_obs_steps < 1:
-            raise ValueError(f"policy.n_obs_steps must be >= 1, got {self.n_obs_steps}")
-        if not 1 <= self.n_action_steps <= chunk:
-            raise ValueError(f"policy.n_action_steps ({self.n_action_steps}) must be between 1 and "
-                             f"policy.tokenizer.chunk_size ({chunk})")
+    def _validate_policy(self) -> None:
         if self.temporal_ensemble and self.n_action_steps != 1:
             raise ValueError(f"policy.temporal_ensemble averages predictions made at every step, so it needs "
                              f"policy.n_action_steps=1 (got {self.n_action_steps}); pass "
@@ -142,11 +112,6 @@ class QuestVQBeTConfig(TwoStageConfigMixin, PreTrainedConfig):
         for name in ("focal_gamma", "code_loss_weight", "beta", "offset_loss_weight"):
             if getattr(self, name) < 0:
                 raise ValueError(f"policy.{name} must be >= 0, got {getattr(self, name)}")
-        self._validate_actions()
-        self._validate_observations()
-
-    def _validate_observations(self) -> None:
-        check_observation_normalization(self.type, self.normalization_mapping)
         inputs = self.input_features or {}
         for key in self.goal_features:
             if key not in inputs:

@@ -257,7 +257,7 @@ class QuestVQBeTPolicy(TwoStageMixin, PreTrainedPolicy):
                 {"params": tokenizer, "lr": self.config.optimizer_tokenizer_lr,
                  "weight_decay": self.config.optimizer_tokenizer_weight_decay}]
 
-    def _action_chunks(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor | None]:
+    def _training_chunks(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor | None]:
         """(B, n_obs-1+chunk, A) actions -> the chunk of every window position (B, n_obs, chunk, A), + pads."""
         if ACTION_KEY not in batch:
             raise KeyError("quest_vqbet.forward needs batch['action'] (the dataset has no 'action' feature?)")
@@ -266,26 +266,16 @@ class QuestVQBeTPolicy(TwoStageMixin, PreTrainedPolicy):
         if actions.dim() != 3 or tuple(actions.shape[1:]) != (n - 1 + chunk, dim):
             raise ValueError(f"batch['action'] has shape {tuple(actions.shape)}; expected (B, {n - 1 + chunk}, {dim}) "
                              f"= n_obs_steps - 1 + chunk_size actions (policy.action_delta_indices)")
+        check_finite(batch, [ACTION_KEY])
         chunks = actions.unfold(1, chunk, 1).transpose(-1, -2)
         pad = batch.get("action_is_pad")
         return chunks, (None if pad is None else pad.unfold(1, chunk, 1))
 
-    def _loss(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict]:
-        chunks, pad = self._action_chunks(batch)
-        check_finite(batch, [ACTION_KEY])
+    def _prior_loss(self, batch: dict[str, Tensor], chunks: Tensor, pad: Tensor | None) -> tuple[Tensor, dict]:
         b, n = chunks.shape[:2]
-        if self.in_tokenizer_stage:
-            self.tokenizer.requires_grad_(True)
-            chunk_pad = None if pad is None else pad.flatten(0, 1)
-            loss, metrics = self.tokenizer.compute_loss(chunks.flatten(0, 1), chunk_pad)
-            return loss, {"stage": 1, **metrics}
-
         self._check_inputs(batch, time_axis=True)
         batch = self._crop(batch, channels_last=True)
-        self.tokenizer.eval()
-        self.tokenizer.requires_grad_(False)
-        with torch.no_grad():
-            codes = self.tokenizer.encode(chunks.flatten(0, 1)).view(b, n, -1)
+        codes = self._target_codes(chunks)
         h = self._features(self.observation_encoder(batch), self._goal_tokens(batch))
         logits = self.heads.logits(h, codes)
 
@@ -309,7 +299,7 @@ class QuestVQBeTPolicy(TwoStageMixin, PreTrainedPolicy):
         loss = code_loss + self.config.offset_loss_weight * offset_loss
 
         correct = (logits.argmax(-1) == codes).float()
-        metrics = {"stage": 2, "code_loss": code_loss.item(), "offset_loss": offset_loss.item(),
+        metrics = {"code_loss": code_loss.item(), "offset_loss": offset_loss.item(),
                    "primary_code_accuracy": ((correct[..., primary].mean(-1) * valid).sum() / n_valid).item(),
                    # L1 of the decoded code centres alone: what the offsets improve on.
                    "centre_l1": (((centres - self.tokenizer.normalize(chunks)).abs().mean(-1) * step_valid).sum()
