@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -10,12 +11,17 @@ from pathlib import Path
 
 import pytest
 import torch
+from lerobot.configs.types import FeatureType, PolicyFeature
+
+from lerobot_quest.tokenizers import FSQTokenizerConfig, ResidualVQTokenizerConfig
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
 BIN = Path(sys.executable).parent
 
-# Tiny QueST sizes: every stage runs, in seconds.
+# ---- tiny sizes: every stage of every policy runs in seconds ------------------------------------------------
+
+# lerobot-train flags. The rvq fields need the tokenizer type on the command line.
 TINY_QUEST = [
     "--policy.type=quest", "--policy.device=cpu", "--policy.push_to_hub=false",
     "--policy.embed_dim=32", "--policy.n_layers=1", "--policy.n_heads=2",
@@ -23,6 +29,32 @@ TINY_QUEST = [
     "--policy.tokenizer.decoder_layers=1", "--policy.tokenizer.n_heads=2",
     "--policy.tokenizer.chunk_size=8", "--policy.n_action_steps=4", "--policy.tokenizer.fsq_levels=[5,3]",
 ]
+TINY_RVQ = ["--policy.tokenizer.type=rvq", "--policy.tokenizer.chunk_size=4", "--policy.tokenizer.hidden_dim=32",
+            "--policy.tokenizer.latent_dim=16", "--policy.tokenizer.codebook_size=8"]
+TINY_VQBET = ["--policy.type=quest_vqbet", "--policy.device=cpu", "--policy.push_to_hub=false",
+              "--policy.embed_dim=32", "--policy.n_layers=1", "--policy.n_heads=2", "--policy.gpt_output_dim=32",
+              "--policy.head_hidden_dims=[32]", "--policy.n_obs_steps=3", "--policy.resnet_layers=1",
+              "--policy.num_keypoints=8", "--policy.image_feature_dim=16", "--policy.low_dim_feature_dim=16",
+              *TINY_RVQ]
+
+# Features of the in-process policy tests.
+CAMERAS = {"observation.images.front": PolicyFeature(FeatureType.VISUAL, (3, 32, 32)),
+           "observation.images.wrist": PolicyFeature(FeatureType.VISUAL, (3, 32, 32))}
+STATE = {"observation.state": PolicyFeature(FeatureType.STATE, (5,))}
+ENV_STATE = {"observation.environment_state": PolicyFeature(FeatureType.ENV, (7,))}
+ACTION = {"action": PolicyFeature(FeatureType.ACTION, (3,))}
+
+
+def tiny_fsq(**overrides) -> FSQTokenizerConfig:
+    """TINY_QUEST's tokenizer: chunks of 8 actions as 2 codes of 15 values, one-layer transformers 32 wide."""
+    sizes = dict(chunk_size=8, hidden_dim=32, n_heads=2, encoder_layers=1, decoder_layers=1, fsq_levels=[5, 3])
+    return FSQTokenizerConfig(**{**sizes, **overrides})
+
+
+def tiny_rvq(**overrides) -> ResidualVQTokenizerConfig:
+    """TINY_RVQ's tokenizer: chunks of 4 actions as 2 residual codes of 8 values, latent 16, MLPs 32 wide."""
+    sizes = dict(chunk_size=4, hidden_dim=32, latent_dim=16, codebook_size=8)
+    return ResidualVQTokenizerConfig(**{**sizes, **overrides})
 
 
 def run_cli(name: str, *args: str, check: bool = True, timeout: int = 600) -> subprocess.CompletedProcess:
@@ -53,10 +85,23 @@ def metaworld_dataset(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def trained_quest(tmp_path_factory, metaworld_dataset) -> Path:
-    """A tiny QueST trained through both stages (3 + 3 steps), checkpoints at 3 and 6."""
+    """A tiny QueST trained through both stages (3 + 3 steps), a checkpoint after every step; the log is kept in
+    train.log. Tests that change the run work on a copy."""
     out = tmp_path_factory.mktemp("runs") / "quest"
-    train(metaworld_dataset, out, *TINY_QUEST, "--steps=6", "--save_freq=3", "--policy.tokenizer_steps=3")
+    proc = train(metaworld_dataset, out, *TINY_QUEST, "--steps=6", "--save_freq=1", "--policy.tokenizer_steps=3")
+    (out / "train.log").write_text(proc.stdout + proc.stderr)
     return out
+
+
+def assert_seeded_sampling_survives_reloading(policy, loaded, obs: dict) -> None:
+    """The reloaded policy samples the saved one's chunk for the same seed, and another for another seed (the
+    sampling really is stochastic)."""
+    torch.manual_seed(11)
+    expected = policy.predict_action_chunk(obs)
+    torch.manual_seed(11)
+    assert torch.equal(loaded.predict_action_chunk(obs), expected)
+    torch.manual_seed(12)
+    assert not torch.equal(loaded.predict_action_chunk(obs), expected)
 
 
 def load_json(path: Path) -> dict:
@@ -71,10 +116,24 @@ def eval_on_metaworld(policy_dir: Path, output_dir: Path) -> dict:
     return load_json(output_dir / "eval_info.json")["overall"]
 
 
-def assert_tokenizer_frozen(tokenizer_dir: Path, run_dir: Path) -> None:
-    """The tokenizer in the run's final checkpoint is bit-identical to the one it was given."""
+def assert_evaluated(overall: dict, n_episodes: int) -> None:
+    """lerobot-eval ran `n_episodes` MetaWorld episodes to their end: MetaWorld pays a positive reward at every
+    step, so NaN actions or episodes that never stepped show as a non-finite or zero reward; the success rate is
+    a whole number of episodes."""
+    assert overall["n_episodes"] == n_episodes, overall
+    assert math.isfinite(overall["avg_sum_reward"]) and overall["avg_sum_reward"] > 0, overall
+    assert overall["pc_success"] * n_episodes / 100 in range(n_episodes + 1), overall
+
+
+def assert_trains_with_frozen_tokenizer(dataset: Path, tokenizer_dir: Path, run_dir: Path, policy_args: list[str],
+                                        steps: int) -> None:
+    """lerobot-train with `--policy.tokenizer_path` skips stage 1, and the tokenizer in the run's final checkpoint
+    is bit-identical to the one it was given."""
     from safetensors.torch import load_file
 
+    proc = train(dataset, run_dir, *policy_args, f"--policy.tokenizer_path={tokenizer_dir}", f"--steps={steps}",
+                 f"--save_freq={steps}")
+    assert "stage:1.000" not in proc.stdout + proc.stderr
     before = load_file(tokenizer_dir / "model.safetensors")
     after = load_file(run_dir / "checkpoints" / "last" / "pretrained_model" / "model.safetensors")
     for key, value in before.items():

@@ -27,12 +27,11 @@ from lerobot_quest.policies.quest.configuration_quest import QuestConfig
 from lerobot_quest.policies.quest.modeling_quest import QuestPolicy
 from lerobot_quest.policies.quest_vqbet.configuration_quest_vqbet import QuestVQBeTConfig
 from lerobot_quest.policies.quest_vqbet.modeling_quest_vqbet import QuestVQBeTPolicy
-from lerobot_quest.tokenizers import (ActionTokenizer, FSQTokenizerConfig, ResidualVQTokenizerConfig,
-                                      make_tokenizer)
+from lerobot_quest.tokenizers import ActionTokenizer, make_tokenizer
 from lerobot_quest.tokenizers import cli as tokenizer_cli
 from lerobot_quest.tokenizers.normalization import ActionNormalization
 from lerobot_quest.tokenizers.pretrained import load_frozen_tokenizer
-from tests.conftest import BIN, TINY_QUEST, run_cli, train
+from tests.conftest import BIN, TINY_QUEST, run_cli, tiny_fsq, tiny_rvq, train
 from tests.test_convert import write_ant, write_minari_kitchen
 
 STATE = {"observation.state": PolicyFeature(FeatureType.STATE, (3,)),
@@ -43,17 +42,7 @@ FEATURES = {"observation.state": {"dtype": "float32", "shape": (3,), "names": No
             "action": {"dtype": "float32", "shape": (2,), "names": None}}
 
 
-def fsq(**overrides) -> FSQTokenizerConfig:
-    return FSQTokenizerConfig(**{**dict(chunk_size=8, hidden_dim=32, n_heads=2, encoder_layers=1, decoder_layers=1,
-                                        fsq_levels=[5, 3]), **overrides})
-
-
-def rvq(**overrides) -> ResidualVQTokenizerConfig:
-    return ResidualVQTokenizerConfig(**{**dict(chunk_size=4, hidden_dim=16, latent_dim=8, codebook_size=8),
-                                        **overrides})
-
-
-TOKENIZERS = {"fsq": fsq, "rvq": rvq}
+TOKENIZERS = {"fsq": tiny_fsq, "rvq": tiny_rvq}
 
 
 def tokenizer(kind: str) -> ActionTokenizer:
@@ -64,10 +53,10 @@ def tokenizer(kind: str) -> ActionTokenizer:
 def policy_config(kind: str, inputs: dict = STATE, **overrides):
     sizes = dict(device="cpu", embed_dim=32, n_layers=1, n_heads=2, low_dim_feature_dim=16)
     if kind == "quest":
-        config = QuestConfig(**{**sizes, "n_action_steps": 4, "tokenizer": fsq(), **overrides})
+        config = QuestConfig(**{**sizes, "n_action_steps": 4, "tokenizer": tiny_fsq(), **overrides})
     else:
         config = QuestVQBeTConfig(**{**sizes, "n_obs_steps": 2, "gpt_output_dim": 32, "head_hidden_dims": [32],
-                                     "tokenizer": rvq(), **overrides})
+                                     "tokenizer": tiny_rvq(), **overrides})
     config.input_features, config.output_features = dict(inputs), dict(ACTION)
     return config
 
@@ -150,7 +139,7 @@ def test_encode_refuses_non_finite_actions(kind, value):
 @pytest.mark.parametrize("bad", [1000, -1, 10 ** 9], ids=["1000", "-1", "1e9"])
 @pytest.mark.parametrize("kind", list(TOKENIZERS))
 def test_decode_refuses_codes_outside_the_codebook(kind, bad):
-    tok = make_tokenizer(fsq(action_dim=2, fsq_levels=[8, 5, 5, 5]) if kind == "fsq" else rvq(action_dim=2))
+    tok = make_tokenizer(tiny_fsq(action_dim=2, fsq_levels=[8, 5, 5, 5]) if kind == "fsq" else tiny_rvq(action_dim=2))
     codes = torch.zeros(1, tok.tokens_per_chunk, dtype=torch.long)
     codes[0, -1] = bad  # FSQ [8, 5, 5, 5] has 1000 codes: 1000 used to decode as code 0
     with pytest.raises(ValueError, match=rf"codes must lie in \[0, {tok.codebook_size}\)"):
@@ -245,6 +234,7 @@ def test_tokenizer_cli_refuses_a_run_that_trains_nothing(tmp_path, capsys, flag)
     assert not out.exists()  # nothing was written
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", [["lerobot-quest-tokenizer", "--help"], ["lerobot-quest-convert", "--help"],
                                      ["lerobot-quest-generate", "--help"]], ids=lambda c: c[0])
 def test_help_exits_zero(command):
@@ -453,6 +443,7 @@ def test_generate_refuses_an_existing_root_with_a_sentence(tmp_path, monkeypatch
 
 # ---- the real CLIs -------------------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_lerobot_train_refuses_an_inf_action_dataset(inf_dataset, tmp_path):
     proc = train(inf_dataset, tmp_path / "run", *TINY_QUEST, "--steps=2", "--policy.tokenizer_steps=1", check=False)
     assert proc.returncode != 0
@@ -460,6 +451,7 @@ def test_lerobot_train_refuses_an_inf_action_dataset(inf_dataset, tmp_path):
     assert not (tmp_path / "run" / "checkpoints").exists()
 
 
+@pytest.mark.slow
 def test_lerobot_eval_on_an_env_whose_features_do_not_fit(tmp_path):
     """A policy trained on 3-d states, evaluated on the maze (4-d states): the feature and both shapes."""
     root = small_dataset(tmp_path / "state3")

@@ -7,9 +7,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
+@pytest.mark.slow
 def test_speed_benchmark_smoke(tmp_path):
     subprocess.run([sys.executable, str(BENCHMARKS / "speed.py"), "--policies", "quest", "quest_cpu",
                     "--settings", "state", "--warmup", "0", "--steps", "1", "--calls", "9",
@@ -27,6 +30,7 @@ def _run(script: str, tmp_path: Path, *args: str) -> dict:
     return json.loads((tmp_path / f"{name}.json").read_text())
 
 
+@pytest.mark.slow
 def test_metaworld_benchmark_smoke(tmp_path):
     results = _run("metaworld_ml45.py", tmp_path, "--peers", "quest", "--tasks", "reach-v3", "--held-out",
                    "door-lock-v3", "--demos", "1", "--shots", "1", "--tokenizer-epochs", "1", "--prior-epochs", "2",
@@ -41,11 +45,13 @@ def test_metaworld_benchmark_smoke(tmp_path):
     assert (tmp_path / "metaworld_ml45_curve.png").is_file()
 
 
+@pytest.mark.slow
 def test_tokenizer_benchmark_smoke(tmp_path):
     rows = _run("tokenizer_quality.py", tmp_path, "--tasks", "reach-v3", "--demos", "2", "--steps", "2")["rows"]
     assert len(rows) == 6 and all(0 < row["codebook_usage"] <= 1 for row in rows.values())
 
 
+@pytest.mark.slow
 def test_vqbet_comparison_smoke(tmp_path):
     """Also the check that LeRobot's vqbet and quest_vqbet train (lerobot-train) and evaluate in one environment
     on the same one-camera + state data, at their default sizes."""
@@ -56,6 +62,7 @@ def test_vqbet_comparison_smoke(tmp_path):
         assert 0 < result["codebook_usage"]["layer 1"] <= 1 and result["latency"]["calls"] > 0
 
 
+@pytest.mark.slow
 def test_multimodal_benchmark_smoke(tmp_path):
     out = _run("multimodal.py", tmp_path, "--peers", "quest_vqbet", "--demos", "3", "--steps", "2",
                "--tokenizer-steps", "1", "--batch-size", "4", "--episodes", "2", "--episode-length", "5")

@@ -16,9 +16,9 @@ import torch.multiprocessing as mp
 from safetensors.torch import load_file
 
 from lerobot_quest.modules.distributed import check_replicas
-from lerobot_quest.tokenizers import FSQTokenizerConfig, ResidualVQTokenizerConfig, make_tokenizer
-from tests.conftest import BIN, TINY_QUEST, eval_on_metaworld, load_json, run_cli
-from tests.test_quest_vqbet import TINY_VQBET
+from lerobot_quest.tokenizers import make_tokenizer
+from tests.conftest import (BIN, TINY_QUEST, TINY_VQBET, assert_evaluated, eval_on_metaworld, load_json, run_cli,
+                            tiny_fsq, tiny_rvq)
 
 RANKS = 2
 # State-dict keys of the first residual layer (the checkpoint layout, not the library's attributes).
@@ -38,6 +38,7 @@ def torchrun_train(dataset: Path, output_dir: Path, *args: str) -> str:
     return proc.stdout + proc.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy_args", [TINY_QUEST, TINY_VQBET], ids=["quest", "quest_vqbet"])
 def test_two_process_bf16_training_keeps_replicas_identical_and_evaluates(policy_args, metaworld_dataset, tmp_path):
     out = tmp_path / "run"
@@ -54,16 +55,15 @@ def test_two_process_bf16_training_keeps_replicas_identical_and_evaluates(policy
     assert load_json(checkpoint / "config.json")["use_amp"] is True
     assert int(load_file(checkpoint / "model.safetensors")["training_step"]) == 4
     # The saved config asks lerobot-eval for autocast too (use_amp=true).
-    overall = eval_on_metaworld(checkpoint, tmp_path / "eval")
-    assert overall["n_episodes"] == 2 and 0.0 <= overall["pc_success"] <= 100.0
+    assert_evaluated(eval_on_metaworld(checkpoint, tmp_path / "eval"), n_episodes=2)
 
 
 # ---- a real 2-process gloo group -------------------------------------------------------------------------
 
 
-def tiny_rvq(**overrides):
-    sizes = dict(action_dim=3, chunk_size=4, hidden_dim=16, latent_dim=8, codebook_size=8)
-    return make_tokenizer(ResidualVQTokenizerConfig(**{**sizes, **overrides})).train()
+def small_rvq(**overrides):
+    """A residual-VQ tokenizer in train mode, at the sizes the gloo scenarios below were written for."""
+    return make_tokenizer(tiny_rvq(action_dim=3, hidden_dim=16, latent_dim=8, **overrides)).train()
 
 
 def shared_batch() -> tuple[torch.Tensor, torch.Tensor]:
@@ -91,13 +91,13 @@ def _worker(rank: int, store: str, results: str) -> None:
 
         # The synchronised EMA update of this rank's half of the batch.
         torch.manual_seed(0)
-        tokenizer = tiny_rvq(kmeans_init=False, dead_code_threshold=0.0)
+        tokenizer = small_rvq(kmeans_init=False, dead_code_threshold=0.0)
         tokenizer.compute_loss(actions[half], pad[half])
         outcome["ema"] = ema_state(tokenizer)
 
         # k-means initialisation and dead-code revival on different data per rank leave identical codebooks.
         torch.manual_seed(0)
-        tokenizer = tiny_rvq(kmeans_init=True, dead_code_threshold=0.9)
+        tokenizer = small_rvq(kmeans_init=True, dead_code_threshold=0.9)
         torch.manual_seed(100 + rank)  # each rank samples on its own, as under lerobot-train
         tokenizer.compute_loss(torch.rand(8, 4, 3) * 2 - 1)
         # Then a narrow band of actions, different per rank: most codes fall below the revival threshold.
@@ -156,10 +156,10 @@ def test_replica_check_passes_synchronised_codebooks_and_names_a_perturbed_one(g
 def test_distributed_ema_update_equals_one_process_on_the_whole_batch(gloo_results):
     actions, pad = shared_batch()
     torch.manual_seed(0)
-    whole = tiny_rvq(kmeans_init=False, dead_code_threshold=0.0)
+    whole = small_rvq(kmeans_init=False, dead_code_threshold=0.0)
     whole.compute_loss(actions, pad)
     torch.manual_seed(0)
-    one_half = tiny_rvq(kmeans_init=False, dead_code_threshold=0.0)
+    one_half = small_rvq(kmeans_init=False, dead_code_threshold=0.0)
     one_half.compute_loss(actions[:8], pad[:8])
     for rank, outcome in enumerate(gloo_results):
         for name, value in ema_state(whole).items():
@@ -173,9 +173,8 @@ def test_distributed_ema_update_equals_one_process_on_the_whole_batch(gloo_resul
 
 def test_quantisers_under_bf16_autocast_equal_float32():
     torch.manual_seed(0)
-    fsq = make_tokenizer(FSQTokenizerConfig(action_dim=3, chunk_size=8, hidden_dim=32, n_heads=2, encoder_layers=1,
-                                            decoder_layers=1, fsq_levels=[5, 3])).eval()
-    rvq = tiny_rvq()
+    fsq = make_tokenizer(tiny_fsq(action_dim=3)).eval()
+    rvq = small_rvq()
     rvq.compute_loss(torch.rand(16, 4, 3) * 2 - 1)  # k-means-initialise the codebooks
     rvq.eval()
     fsq_latents, rvq_latents = torch.randn(4, 2, 32), torch.randn(4, 1, 8)

@@ -201,6 +201,7 @@ def _write(root: Path, cfg, features: dict, scale: float) -> Path:
     return root
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_type", ["maze", "kitchen", "ant_multimodal"])
 def test_tiny_quest_trains_and_lerobot_eval_runs(env_type, maze_dataset, tmp_path):
     if env_type == "maze":
@@ -218,5 +219,7 @@ def test_tiny_quest_trains_and_lerobot_eval_runs(env_type, maze_dataset, tmp_pat
             "--eval.batch_size=1", "--eval.use_async_envs=false", f"--output_dir={tmp_path / 'eval'}",
             "--policy.device=cpu")
     overall = load_json(tmp_path / "eval" / "eval_info.json")["overall"]
-    assert overall["n_episodes"] == 1 and 0.0 <= overall["avg_sum_reward"] <= 4.0
+    # An untrained policy reaches a whole number of goals (+1 reward each) in 8 steps, never all four (success).
+    assert overall["n_episodes"] == 1 and overall["avg_sum_reward"] in (0.0, 1.0, 2.0, 3.0), overall
+    assert overall["pc_success"] == 0.0, overall
     assert list((tmp_path / "eval" / "videos").rglob("*.mp4"))

@@ -11,7 +11,9 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from tests.conftest import TINY_QUEST, eval_on_metaworld, load_json, run_cli, train
+from tests.conftest import TINY_QUEST, assert_evaluated, eval_on_metaworld, load_json, run_cli, train
+
+pytestmark = pytest.mark.slow
 
 
 def test_plugin_is_discovered_in_a_fresh_process():
@@ -34,22 +36,18 @@ def test_train_both_stages_then_eval(trained_quest, tmp_path):
     assert config["task_names"] == ["Press a button", "Reach a goal position"]
     assert (final / "tokenizer" / "model.safetensors").is_file()
 
-    overall = eval_on_metaworld(final, tmp_path / "eval")
-    assert overall["n_episodes"] == 2 and 0.0 <= overall["pc_success"] <= 100.0
+    assert_evaluated(eval_on_metaworld(final, tmp_path / "eval"), n_episodes=2)
 
 
-def test_stage_switch_shows_in_logs(metaworld_dataset, tmp_path):
-    proc = train(metaworld_dataset, tmp_path / "run", *TINY_QUEST, "--steps=4", "--save_freq=4",
-                 "--policy.tokenizer_steps=2")
-    logs = proc.stdout + proc.stderr
-    assert "stage:1.000" in logs and "recon_l1" in logs and "prior_ce" in logs
+def test_stage_switch_shows_in_logs(trained_quest):
+    logs = (trained_quest / "train.log").read_text()
+    assert "stage:1.000" in logs and "recon_l1" in logs and "stage:2.000" in logs and "prior_ce" in logs
 
 
 @pytest.mark.parametrize("resume_at", [2, 3])  # mid stage 1, and exactly at the switch (tokenizer_steps=3)
-def test_resume_matches_an_uninterrupted_run(metaworld_dataset, tmp_path, resume_at):
+def test_resume_matches_an_uninterrupted_run(trained_quest, tmp_path, resume_at):
     run = tmp_path / "run"
-    train(metaworld_dataset, run, *TINY_QUEST, "--steps=6", f"--save_freq={resume_at}",
-          "--policy.tokenizer_steps=3")
+    shutil.copytree(trained_quest, run, symlinks=True)
     checkpoints = run / "checkpoints"
     expected = load_file(checkpoints / "000006" / "pretrained_model" / "model.safetensors")
     # Cut the run back to the earlier checkpoint, as if it had stopped there, and resume it.
@@ -58,7 +56,7 @@ def test_resume_matches_an_uninterrupted_run(metaworld_dataset, tmp_path, resume
             shutil.rmtree(step_dir)
     (checkpoints / "last").unlink()
     (checkpoints / "last").symlink_to(f"{resume_at:06d}")
-    run_cli("lerobot-train", "--resume=true",
+    run_cli("lerobot-train", "--resume=true", f"--output_dir={run}",
             f"--config_path={checkpoints / 'last' / 'pretrained_model' / 'train_config.json'}")
     resumed = load_file(checkpoints / "000006" / "pretrained_model" / "model.safetensors")
     assert int(resumed["training_step"]) == 6

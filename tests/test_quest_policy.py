@@ -12,23 +12,16 @@ from torch import Tensor
 
 from lerobot_quest.policies.quest.configuration_quest import QuestConfig
 from lerobot_quest.policies.quest.modeling_quest import QuestPolicy
-from lerobot_quest.tokenizers import (ActionTokenizer, FSQSkillTokenizer, FSQTokenizerConfig,
-                                     ResidualVQTokenizerConfig)
-from tests.conftest import TINY_QUEST, assert_tokenizer_frozen, load_json, train
-
-CAMERAS = {"observation.images.front": PolicyFeature(FeatureType.VISUAL, (3, 32, 32)),
-           "observation.images.wrist": PolicyFeature(FeatureType.VISUAL, (3, 32, 32))}
-STATE = {"observation.state": PolicyFeature(FeatureType.STATE, (5,))}
-ENV_STATE = {"observation.environment_state": PolicyFeature(FeatureType.ENV, (7,))}
-ACTION = {"action": PolicyFeature(FeatureType.ACTION, (3,))}
+from lerobot_quest.tokenizers import ActionTokenizer, FSQSkillTokenizer
+from tests.conftest import (ACTION, CAMERAS, ENV_STATE, STATE, TINY_QUEST, assert_seeded_sampling_survives_reloading,
+                            assert_trains_with_frozen_tokenizer, load_json, tiny_fsq, tiny_rvq, train)
 
 
 def tiny_policy(inputs: dict, **overrides) -> QuestPolicy:
     torch.manual_seed(0)
     sizes = dict(device="cpu", embed_dim=32, n_layers=1, n_heads=2, resnet_layers=1, num_keypoints=8,
                  image_feature_dim=16, low_dim_feature_dim=16, n_action_steps=4,
-                 tokenizer=FSQTokenizerConfig(chunk_size=8, hidden_dim=32, n_heads=2, encoder_layers=1,
-                                              decoder_layers=1, fsq_levels=[5, 3]),
+                 tokenizer=tiny_fsq(),
                  task_names=["open the door", "press the button"])
     config = QuestConfig(**{**sizes, **overrides})
     config.input_features, config.output_features = dict(inputs), dict(ACTION)
@@ -100,11 +93,9 @@ def test_replans_every_n_action_steps(monkeypatch):
 
 
 @pytest.mark.parametrize(("tokenizer", "codes_needed"), [
-    (FSQTokenizerConfig(chunk_size=8, hidden_dim=32, n_heads=2, encoder_layers=1, decoder_layers=1,
-                        fsq_levels=[5, 3], downsample_factor=2), 4),
-    (FSQTokenizerConfig(chunk_size=8, hidden_dim=32, n_heads=2, encoder_layers=1, decoder_layers=1,
-                        fsq_levels=[5, 3], downsample_factor=2, decoder_cross_attention="block_causal"), 2),
-    (ResidualVQTokenizerConfig(chunk_size=8, block_size=2, num_quantizers=2, codebook_size=8, hidden_dim=16), 4),
+    (tiny_fsq(downsample_factor=2), 4),
+    (tiny_fsq(downsample_factor=2, decoder_cross_attention="block_causal"), 2),
+    (tiny_rvq(chunk_size=8, block_size=2), 4),
 ], ids=["fsq-full", "fsq-block-causal", "rvq-blocks"])
 def test_replanning_predicts_only_the_codes_the_executed_actions_need(tokenizer, codes_needed, monkeypatch):
     policy = tiny_policy(STATE, tokenizer=tokenizer).eval()  # executes 4 of 8 actions per chunk
@@ -152,13 +143,7 @@ def test_save_load_gives_identical_actions_for_identical_seeds(tmp_path):
     policy = tiny_policy({**CAMERAS, **STATE}).eval()
     policy.save_pretrained(tmp_path / "ckpt")
     loaded = QuestPolicy.from_pretrained(tmp_path / "ckpt").eval()
-    obs = observation({**CAMERAS, **STATE}, time_axis=True)
-    torch.manual_seed(11)
-    expected = policy.predict_action_chunk(obs)
-    torch.manual_seed(11)
-    assert torch.equal(loaded.predict_action_chunk(obs), expected)
-    torch.manual_seed(12)
-    assert not torch.equal(loaded.predict_action_chunk(obs), expected)  # sampling is really stochastic
+    assert_seeded_sampling_survives_reloading(policy, loaded, observation({**CAMERAS, **STATE}, time_axis=True))
 
 
 @pytest.mark.parametrize("key", ["action", "observation.state"])
@@ -206,6 +191,7 @@ def test_n_action_steps_longer_than_chunk_is_refused():
         tiny_policy(STATE, n_action_steps=9)
 
 
+@pytest.mark.slow
 def test_trained_checkpoint_exposes_its_tokenizer(trained_quest):
     final = trained_quest / "checkpoints" / "last" / "pretrained_model"
     tokenizer = ActionTokenizer.from_pretrained(final / "tokenizer")
@@ -214,17 +200,15 @@ def test_trained_checkpoint_exposes_its_tokenizer(trained_quest):
         assert torch.equal(weights[f"tokenizer.{key}"], value)
 
 
+@pytest.mark.slow
 def test_frozen_tokenizer_path_skips_stage_one_and_stays_unchanged(trained_quest, metaworld_dataset, tmp_path):
     tokenizer_dir = trained_quest / "checkpoints" / "last" / "pretrained_model" / "tokenizer"
-    proc = train(metaworld_dataset, tmp_path / "run", *TINY_QUEST, f"--policy.tokenizer_path={tokenizer_dir}",
-                 "--steps=3", "--save_freq=3")
-    assert "stage:1.000" not in proc.stdout + proc.stderr
-    assert_tokenizer_frozen(tokenizer_dir, tmp_path / "run")
+    assert_trains_with_frozen_tokenizer(metaworld_dataset, tokenizer_dir, tmp_path / "run", TINY_QUEST, steps=3)
 
 
+@pytest.mark.slow
 def test_tokenizer_with_wrong_action_dim_is_refused(metaworld_dataset, tmp_path):
-    FSQSkillTokenizer(FSQTokenizerConfig(chunk_size=8, action_dim=7, hidden_dim=32, n_heads=2)).save_pretrained(
-        tmp_path / "tok7")
+    FSQSkillTokenizer(tiny_fsq(action_dim=7)).save_pretrained(tmp_path / "tok7")
     proc = train(metaworld_dataset, tmp_path / "run", *TINY_QUEST, f"--policy.tokenizer_path={tmp_path / 'tok7'}",
                  "--steps=1", check=False)
     assert proc.returncode != 0 and "encodes 7-dimensional actions" in proc.stderr + proc.stdout
@@ -251,6 +235,7 @@ def first_actions(checkpoint: Path, frames: dict) -> Tensor:
     return postprocessor(policy.select_action(preprocessor(dict(frames))))
 
 
+@pytest.mark.slow
 def test_fine_tuning_sees_observations_scaled_as_in_pretraining(trained_quest, metaworld_dataset, new_task,
                                                                 tmp_path):
     """lerobot-train --policy.path swaps LeRobot's normaliser statistics for the new dataset's; the policy's
@@ -273,6 +258,7 @@ def test_fine_tuning_sees_observations_scaled_as_in_pretraining(trained_quest, m
     assert torch.equal(first_actions(tuned, frames), first_actions(start, frames))
 
 
+@pytest.mark.slow
 def test_few_shot_fine_tuning_freezes_encoder_and_tunes_decoder(trained_quest, new_task, tmp_path):
     start = trained_quest / "checkpoints" / "last" / "pretrained_model"
     train(new_task, tmp_path / "ft", f"--policy.path={start}", "--policy.decoder_l1_weight=10",

@@ -19,6 +19,8 @@ SMALL = ["--tokenizer.hidden_dim=32", "--tokenizer.n_heads=2", "--tokenizer.enco
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
+pytestmark = pytest.mark.slow
+
 
 def dataset_flags(root: Path) -> list[str]:
     return [f"--dataset.repo_id=local/{root.name}", f"--dataset.root={root}"]
