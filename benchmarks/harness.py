@@ -19,6 +19,7 @@ import statistics
 import subprocess
 import sys
 import time
+from collections import deque
 from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -208,6 +209,50 @@ def success_per_task(info: dict, task_names: list[str]) -> dict[str, float]:
         successes = entry["metrics"]["successes"]
         rates[task_names[entry["task_id"]]] = 100.0 * sum(successes) / len(successes)
     return rates
+
+
+# select_action calls before the reset that starts the timing: one replanning call and one queued call.
+SELECT_WARMUP_CALLS = 2
+
+
+@dataclass
+class Latency:
+    """`select_action` timings; `queued_mean_ms` is the mean of the calls that only pop the action queue."""
+
+    mean_ms: float
+    p95_ms: float
+    replan_mean_ms: float
+    queued_mean_ms: float | None
+    replans: int
+    calls: int
+
+
+def action_queue(policy) -> deque:
+    """The queue `select_action` pops actions from: ours keep `_action_queue`, LeRobot's `_queues["action"]`."""
+    return policy._action_queue if hasattr(policy, "_action_queue") else policy._queues["action"]
+
+
+def time_select_action(policy, observations: list[dict[str, torch.Tensor]]) -> Latency:
+    """Per-call `select_action` latency after `reset()`, split by whether the call replanned; under
+    `torch.inference_mode()`, as lerobot-eval's rollout calls it."""
+    policy.eval()
+    policy.reset()
+    with torch.inference_mode():
+        for obs in observations[:SELECT_WARMUP_CALLS]:
+            policy.select_action(dict(obs))
+    policy.reset()
+    all_ms, replan_ms, queued_ms = [], [], []
+    for obs in observations:
+        replanning = len(action_queue(policy)) == 0
+        start = time.perf_counter()
+        with torch.inference_mode():
+            policy.select_action(dict(obs))
+        elapsed = 1000 * (time.perf_counter() - start)
+        all_ms.append(elapsed)
+        (replan_ms if replanning else queued_ms).append(elapsed)
+    p95 = statistics.quantiles(all_ms, n=20, method="inclusive")[-1] if len(all_ms) > 1 else all_ms[0]
+    return Latency(statistics.mean(all_ms), p95, statistics.mean(replan_ms),
+                   statistics.mean(queued_ms) if queued_ms else None, len(replan_ms), len(all_ms))
 
 
 def machine_info(**settings) -> dict[str, object]:

@@ -18,12 +18,9 @@ Writes benchmarks/results/speed.md, speed.json and, when matplotlib is installed
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
-import json
 import statistics
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -54,13 +51,21 @@ BATCH_SIZE = 64
 OBS_FRAMES = 8
 ACTION_FRAMES = 72
 FIRST_DELTA = -(OBS_FRAMES - 1)
-SELECT_WARMUP_CALLS = 2  # one replanning call and one queued call, before the reset that starts the timing
-RESULTS_DIR = Path(__file__).parent / "results"
 
 ACTION = "action"
 STATE = "observation.state"
 ENV_STATE = "observation.environment_state"
-MODES = {"quick": {"warmup": 3, "steps": 5, "calls": 64}, "full": {"warmup": 10, "steps": 30, "calls": 256}}
+
+
+@dataclass(frozen=True)
+class Mode:
+    # Untimed training steps before each stage's timing, timed steps per stage, timed select_action calls.
+    warmup: int
+    steps: int
+    calls: int
+
+
+MODES = {"quick": Mode(warmup=3, steps=5, calls=64), "full": Mode(warmup=10, steps=30, calls=256)}
 
 
 @dataclass(frozen=True)
@@ -166,22 +171,17 @@ class PolicySpec:
     make: Callable[[Setting], PreTrainedPolicy]
     # Switches a fresh policy to its second training stage; None for single-stage policies.
     enter_stage2: Callable[[PreTrainedPolicy], None] | None
-    action_queue: Callable[[PreTrainedPolicy], deque]
     settings: tuple[str, ...]
     unsupported: Callable[[Setting], str | None] = lambda setting: None
 
 
 POLICIES = {
-    "quest": PolicySpec(_quest, _quest_stage2, lambda p: p._action_queue, ("state", "image", "2 cams 128")),
-    "quest_block_causal": PolicySpec(_quest_block_causal, _quest_stage2, lambda p: p._action_queue,
-                                     ("state", "image", "2 cams 128")),
-    "quest_cpu": PolicySpec(_quest_cpu, _quest_stage2, lambda p: p._action_queue, ("state", "image", "2 cams 128")),
-    "quest_vqbet": PolicySpec(_quest_vqbet, _quest_stage2, lambda p: p._action_queue,
-                              ("state", "image", "2 cams 128")),
-    "vqbet": PolicySpec(_vqbet, _vqbet_stage2, lambda p: p._queues[ACTION], ("state", "image"),
-                        _vqbet_unsupported),
-    "diffusion": PolicySpec(_diffusion, None, lambda p: p._queues[ACTION], ("state", "image"),
-                            _diffusion_unsupported),
+    "quest": PolicySpec(_quest, _quest_stage2, ("state", "image", "2 cams 128")),
+    "quest_block_causal": PolicySpec(_quest_block_causal, _quest_stage2, ("state", "image", "2 cams 128")),
+    "quest_cpu": PolicySpec(_quest_cpu, _quest_stage2, ("state", "image", "2 cams 128")),
+    "quest_vqbet": PolicySpec(_quest_vqbet, _quest_stage2, ("state", "image", "2 cams 128")),
+    "vqbet": PolicySpec(_vqbet, _vqbet_stage2, ("state", "image"), _vqbet_unsupported),
+    "diffusion": PolicySpec(_diffusion, None, ("state", "image"), _diffusion_unsupported),
 }
 
 
@@ -247,42 +247,6 @@ def time_training(policy: PreTrainedPolicy, optimizer: torch.optim.Optimizer, gr
     return 1000 * statistics.median(times)
 
 
-@dataclass
-class Latency:
-    """`select_action` timings; `queued_mean_ms` is the mean of the calls that only pop the action queue."""
-
-    mean_ms: float
-    p95_ms: float
-    replan_mean_ms: float
-    queued_mean_ms: float | None
-    replans: int
-    calls: int
-
-
-def time_select_action(policy: PreTrainedPolicy, observations: list[dict[str, Tensor]],
-                       action_queue: Callable[[PreTrainedPolicy], deque]) -> Latency:
-    """Per-call `select_action` latency after `reset()`, split by whether the call replanned; under
-    `torch.inference_mode()`, as lerobot-eval's rollout calls it."""
-    policy.eval()
-    policy.reset()
-    with torch.inference_mode():
-        for obs in observations[:SELECT_WARMUP_CALLS]:
-            policy.select_action(dict(obs))
-    policy.reset()
-    all_ms, replan_ms, queued_ms = [], [], []
-    for obs in observations:
-        replanning = len(action_queue(policy)) == 0
-        start = time.perf_counter()
-        with torch.inference_mode():
-            policy.select_action(dict(obs))
-        elapsed = 1000 * (time.perf_counter() - start)
-        all_ms.append(elapsed)
-        (replan_ms if replanning else queued_ms).append(elapsed)
-    p95 = statistics.quantiles(all_ms, n=20, method="inclusive")[-1] if len(all_ms) > 1 else all_ms[0]
-    return Latency(statistics.mean(all_ms), p95, statistics.mean(replan_ms),
-                   statistics.mean(queued_ms) if queued_ms else None, len(replan_ms), len(all_ms))
-
-
 # ---- benchmark -------------------------------------------------------------------------------------------
 
 
@@ -295,7 +259,7 @@ class Row:
     params_m: float | None = None
     stage1_ms: float | None = None
     stage2_ms: float | None = None
-    latency: Latency | None = None
+    latency: harness.Latency | None = None
     notes: list[str] = field(default_factory=list)
 
 
@@ -327,16 +291,11 @@ def benchmark(name: str, spec: PolicySpec, setting: Setting, frames: dict[str, T
         if spec.enter_stage2 is not None:
             spec.enter_stage2(policy)  # a deployed policy has its tokenizer trained
     torch.manual_seed(SEED)
-    row.latency = time_select_action(policy, rollout_observations(setting, calls), spec.action_queue)
+    row.latency = harness.time_select_action(policy, rollout_observations(setting, calls))
     return row
 
 
 # ---- reporting -------------------------------------------------------------------------------------------
-
-
-def machine_info(mode: str, warmup: int, steps: int, calls: int) -> dict[str, object]:
-    return harness.machine_info(mode=mode, seed=SEED, batch_size=BATCH_SIZE, train_warmup_steps=warmup,
-                                train_timed_steps=steps, select_action_calls=calls)
 
 
 def _fmt(value: float | None) -> str:
@@ -349,8 +308,7 @@ def markdown(meta: dict[str, object], rows: list[Row]) -> str:
     header = [
         "# Speed benchmark (CPU)",
         "",
-        f"{meta['date_utc']} · {meta['platform']} · processor `{meta['processor']}` · nproc {meta['nproc']} · "
-        f"torch {meta['torch']} ({meta['torch_threads']} threads) · lerobot {meta['lerobot']}",
+        harness.meta_line(meta),
         "",
         f"Mode `{meta['mode']}`, seed {meta['seed']}, default (paper) sizes; vqbet and diffusion use a ResNet-18 "
         "from scratch with GroupNorm. Training step = forward + backward + grad clip + the policy's preset "
@@ -369,15 +327,14 @@ def markdown(meta: dict[str, object], rows: list[Row]) -> str:
     columns = ["policy", "setting", "params (M)", "stage-1 step (ms)", "stage-2 step (ms)",
                "select_action mean (ms)", "p95 (ms)", "replan mean (ms)", "non-replan mean (ms)", "replans",
                "notes"]
-    lines = ["| " + " | ".join(columns) + " |", "|" + "|".join("---" for _ in columns) + "|"]
+    cells = []
     for row in rows:
         lat = row.latency
-        cells = [row.policy, row.setting, _fmt(row.params_m), _fmt(row.stage1_ms), _fmt(row.stage2_ms),
-                 _fmt(lat and lat.mean_ms), _fmt(lat and lat.p95_ms), _fmt(lat and lat.replan_mean_ms),
-                 _fmt(lat and lat.queued_mean_ms), f"{lat.replans}/{lat.calls}" if lat else "–",
-                 "; ".join(row.notes)]
-        lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(header + lines) + "\n"
+        cells.append([row.policy, row.setting, _fmt(row.params_m), _fmt(row.stage1_ms), _fmt(row.stage2_ms),
+                      _fmt(lat and lat.mean_ms), _fmt(lat and lat.p95_ms), _fmt(lat and lat.replan_mean_ms),
+                      _fmt(lat and lat.queued_mean_ms), f"{lat.replans}/{lat.calls}" if lat else "–",
+                      "; ".join(row.notes)])
+    return "\n".join(header + harness.md_table(columns, cells)) + "\n"
 
 
 def plot(rows: list[Row], path: Path) -> None:
@@ -413,31 +370,17 @@ def _bars(ax, labels: list[str], series: dict[str, list[float | None]]) -> None:
     ax.legend()
 
 
-def parse_args() -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    mode = parser.add_mutually_exclusive_group()
-    mode.add_argument("--quick", dest="mode", action="store_const", const="quick", help="few steps (default)")
-    mode.add_argument("--full", dest="mode", action="store_const", const="full", help="more steps and calls")
-    parser.set_defaults(mode="quick")
-    parser.add_argument("--steps", type=int, help="timed training steps per stage (overrides the mode)")
-    parser.add_argument("--warmup", type=int, help="untimed training steps before each stage's timing")
-    parser.add_argument("--calls", type=int, help="timed select_action calls (overrides the mode)")
+def main() -> None:
+    parser = harness.mode_parser(__doc__, MODES)
     parser.add_argument("--policies", nargs="+", choices=list(POLICIES), default=list(POLICIES))
     parser.add_argument("--settings", nargs="+", choices=list(SETTINGS), default=list(SETTINGS))
     parser.add_argument("--threads", type=int, help="torch.set_num_threads (default: torch's own choice)")
-    parser.add_argument("--results-dir", type=Path, default=RESULTS_DIR, help="where to write the results")
-    return parser.parse_args()
-
-
-def main() -> None:
-    args = parse_args()
+    args = parser.parse_args()
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    defaults = MODES[args.mode]
-    warmup = defaults["warmup"] if args.warmup is None else args.warmup
-    steps = defaults["steps"] if args.steps is None else args.steps
-    calls = defaults["calls"] if args.calls is None else args.calls
-    meta = machine_info(args.mode, warmup, steps, calls)
+    mode = harness.resolve_mode(args, MODES)
+    meta = harness.machine_info(mode=args.mode, seed=SEED, batch_size=BATCH_SIZE, train_warmup_steps=mode.warmup,
+                                train_timed_steps=mode.steps, select_action_calls=mode.calls)
     print(" · ".join(f"{k}={v}" for k, v in meta.items()), flush=True)
 
     rows = []
@@ -449,15 +392,10 @@ def main() -> None:
             if setting_name not in spec.settings:
                 continue
             print(f"... {name} / {setting_name}", flush=True)
-            rows.append(benchmark(name, spec, setting, frames, warmup, steps, calls))
+            rows.append(benchmark(name, spec, setting, frames, mode.warmup, mode.steps, mode.calls))
 
-    table = markdown(meta, rows)
-    print("\n" + table)
     out = args.results_dir
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "speed.md").write_text(table)
-    results = {"meta": meta, "rows": [asdict(row) for row in rows]}
-    (out / "speed.json").write_text(json.dumps(results, indent=2) + "\n")
+    harness.write_results(out, "speed", meta, {"rows": [asdict(row) for row in rows]}, markdown(meta, rows))
     if importlib.util.find_spec("matplotlib") is None:
         print(f"note: matplotlib is not installed, skipping {out}/speed.png")
     else:

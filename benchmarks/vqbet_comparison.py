@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import harness
-import speed
 import torch
 
 from lerobot_quest.data.generate import GenerateConfig, generate
@@ -93,7 +92,7 @@ def codebook_usage(name: str, policy, dataset) -> dict[str, float]:
     return usage
 
 
-def select_action_latency(name: str, checkpoint: Path, dataset) -> tuple[speed.Latency, dict]:
+def select_action_latency(name: str, checkpoint: Path, dataset) -> tuple[harness.Latency, dict]:
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import make_policy, make_pre_post_processors
 
@@ -109,7 +108,7 @@ def select_action_latency(name: str, checkpoint: Path, dataset) -> tuple[speed.L
         obs = {k: frame[k].unsqueeze(0) for k in keys}
         observations.append(preprocessor({**obs, "task": [frame["task"]]}))
     torch.manual_seed(SEED)
-    latency = speed.time_select_action(policy, observations, speed.POLICIES[name].action_queue)
+    latency = harness.time_select_action(policy, observations)
     return latency, codebook_usage(name, policy, dataset)
 
 
