@@ -21,7 +21,8 @@ pytestmark = pytest.mark.slow
 def write_metaworld(root: Path, tasks: list[str], episodes: int, obs_type: str, goal_frames: int = 0) -> Path:
     """Record expert episodes; `goal_frames` > 0 adds `observation.goal`: the last goal_frames states of the
     episode, written into every frame (how a dataset provides goals)."""
-    from lerobot_quest.data.metaworld import metaworld_episodes, metaworld_features
+    from lerobot_quest.data.metaworld import metaworld_episodes
+    from lerobot_quest.envs.metaworld import metaworld_features
     from lerobot_quest.data.writer import write_dataset
 
     features = metaworld_features(obs_type, 32)

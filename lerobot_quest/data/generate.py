@@ -15,9 +15,10 @@ import draccus
 from lerobot.utils.utils import init_logging
 
 from lerobot_quest.data.maze import maze_episodes
-from lerobot_quest.data.metaworld import metaworld_episodes, metaworld_features
+from lerobot_quest.data.metaworld import metaworld_episodes
 from lerobot_quest.data.writer import write_dataset
 from lerobot_quest.envs.maze import MAZE_FPS, maze_features
+from lerobot_quest.envs.metaworld import metaworld_features
 
 ENVS = ("metaworld", "maze")
 

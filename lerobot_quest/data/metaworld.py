@@ -9,20 +9,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_quest.data.writer import Frame, env_frame
-from lerobot_quest.envs.metaworld import ACTION_DIM, AGENT_POS_DIM, STATE_DIM, MetaWorldStateEnv, expert_policy
-
-
-def metaworld_features(obs_type: str, image_size: int) -> dict:
-    features = {
-        "observation.state": {"dtype": "float32", "shape": (AGENT_POS_DIM,),
-                              "names": ["hand_x", "hand_y", "hand_z", "gripper"]},
-        "observation.environment_state": {"dtype": "float32", "shape": (STATE_DIM,), "names": None},
-        "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": ["dx", "dy", "dz", "grip"]},
-    }
-    if obs_type == "pixels_state":
-        features["observation.image"] = {"dtype": "image", "shape": (image_size, image_size, 3),
-                                         "names": ["height", "width", "channel"]}
-    return features
+from lerobot_quest.envs.metaworld import ACTION_DIM, MetaWorldStateEnv, expert_policy
 
 
 def metaworld_episodes(tasks: list[str], episodes_per_task: int, seed: int, noise: float, episode_length: int,

@@ -28,9 +28,10 @@ import numpy as np
 from gymnasium.envs.mujoco.ant_v5 import AntEnv
 from lerobot.envs.configs import EnvConfig
 
-from lerobot_quest.envs.multigoal import (GOAL_COLOURS, GoalProgress, MultiGoalEnvConfig, add_goal_markers, add_walls,
-                                          check_obs_type, fast_render_settings, goal_dataset_features,
-                                          goal_observation_space, points_within)
+from lerobot_quest.envs.arena import GOAL_COLOURS, add_goal_markers, add_walls, fast_render_settings
+from lerobot_quest.envs.common import check_obs_type
+from lerobot_quest.envs.multigoal import (GoalProgress, MultiGoalEnvConfig, goal_dataset_features, goal_observation_space,
+                                          points_within)
 
 ANT_FPS = 10
 ANT_GOALS = ((0.0, 0.0), (16.0, 0.0), (0.0, 16.0), (16.0, 16.0))

@@ -27,9 +27,10 @@ from gymnasium import spaces
 from lerobot.configs.types import PolicyFeature
 from lerobot.envs.configs import EnvConfig
 
-from lerobot_quest.envs.multigoal import (FEATURES_MAP, GoalProgress, check_obs_type, env_policy_features,
-                                          fast_render_settings, image_feature, import_gymnasium_robotics,
-                                          make_vector_env)
+from lerobot_quest.envs.arena import fast_render_settings
+from lerobot_quest.envs.common import (FEATURES_MAP, check_obs_type, env_policy_features, image_feature,
+                                       import_gymnasium_robotics, make_vector_env)
+from lerobot_quest.envs.multigoal import GoalProgress
 
 KITCHEN_FPS = 12
 KITCHEN_ROBOT_NAMES = [f"panda0_joint{i}" for i in range(1, 8)] + ["r_gripper_finger_joint", "l_gripper_finger_joint"]
@@ -65,7 +66,7 @@ def kitchen_features(obs_type: str = "state", image_size: int = KITCHEN_DEFAULT_
         "action": {"dtype": "float32", "shape": (KITCHEN_ACTION_DIM,), "names": KITCHEN_ROBOT_NAMES},
     }
     if obs_type == "pixels_state":
-        features["observation.image"] = image_feature(image_size)
+        features["observation.image"] = image_feature(image_size, image_size)
     return features
 
 

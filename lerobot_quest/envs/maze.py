@@ -27,9 +27,10 @@ from gymnasium import spaces
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from lerobot.envs.configs import EnvConfig
 
-from lerobot_quest.envs.multigoal import (GOAL_COLOURS, GoalProgress, MultiGoalEnvConfig, add_goal_markers, add_walls,
-                                          check_obs_type, fast_render_settings, goal_dataset_features,
-                                          goal_observation_space, import_gymnasium_robotics, points_within)
+from lerobot_quest.envs.arena import GOAL_COLOURS, add_goal_markers, add_walls, fast_render_settings
+from lerobot_quest.envs.common import check_obs_type, import_gymnasium_robotics
+from lerobot_quest.envs.multigoal import (GoalProgress, MultiGoalEnvConfig, goal_dataset_features, goal_observation_space,
+                                          points_within)
 
 MAZE_FRAME_SKIP = 10
 MAZE_FPS = 10

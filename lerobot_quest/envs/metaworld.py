@@ -13,11 +13,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.configs.types import PolicyFeature
 from lerobot.envs.configs import EnvConfig
-from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE
 
-OBS_TYPES = ("state", "pixels_state")
+from lerobot_quest.envs.common import FEATURES_MAP, check_obs_type, env_policy_features, image_feature, make_vector_env
+
 STATE_DIM, AGENT_POS_DIM, ACTION_DIM = 39, 4, 4
 
 
@@ -37,6 +37,19 @@ def expert_policy(task: str):
     return TASK_POLICY_MAPPING[task]()
 
 
+def metaworld_features(obs_type: str, image_size: int) -> dict:
+    """LeRobotDataset features of MetaWorld recordings (`obs_type` "state" or "pixels_state")."""
+    features = {
+        "observation.state": {"dtype": "float32", "shape": (AGENT_POS_DIM,),
+                              "names": ["hand_x", "hand_y", "hand_z", "gripper"]},
+        "observation.environment_state": {"dtype": "float32", "shape": (STATE_DIM,), "names": None},
+        "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": ["dx", "dy", "dz", "grip"]},
+    }
+    if obs_type == "pixels_state":
+        features["observation.image"] = image_feature(image_size, image_size)
+    return features
+
+
 class MetaWorldStateEnv(gym.Env):
     """One MetaWorld task; object and goal positions are drawn from the reset seed."""
 
@@ -45,8 +58,7 @@ class MetaWorldStateEnv(gym.Env):
     def __init__(self, task: str, obs_type: str = "state", episode_length: int = 200, image_size: int = 128,
                  camera_name: str = "corner2"):
         super().__init__()
-        if obs_type not in OBS_TYPES:
-            raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
+        check_obs_type(obs_type)
         import metaworld
         from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 
@@ -126,21 +138,10 @@ class MetaWorldStateEnvConfig(EnvConfig):
     image_size: int = 128
     camera_name: str = "corner2"
     features: dict[str, PolicyFeature] = field(default_factory=dict)
-    features_map: dict[str, str] = field(default_factory=lambda: {
-        "action": ACTION, "agent_pos": OBS_STATE, "environment_state": OBS_ENV_STATE, "pixels": OBS_IMAGE,
-    })
+    features_map: dict[str, str] = field(default_factory=lambda: dict(FEATURES_MAP))
 
     def __post_init__(self) -> None:
-        if self.obs_type not in OBS_TYPES:
-            raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {self.obs_type!r}")
-        self.features = {
-            "action": PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,)),
-            "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(AGENT_POS_DIM,)),
-            "environment_state": PolicyFeature(type=FeatureType.ENV, shape=(STATE_DIM,)),
-        }
-        if self.obs_type == "pixels_state":
-            self.features["pixels"] = PolicyFeature(type=FeatureType.VISUAL,
-                                                    shape=(self.image_size, self.image_size, 3))
+        self.features = env_policy_features(ACTION_DIM, AGENT_POS_DIM, STATE_DIM, self.obs_type, self.image_size)
 
     @property
     def tasks(self) -> list[str]:
@@ -155,9 +156,7 @@ class MetaWorldStateEnvConfig(EnvConfig):
                 "camera_name": self.camera_name}
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, gym.vector.VectorEnv]]:
-        vector_cls = gym.vector.AsyncVectorEnv if use_async_envs and n_envs > 1 else gym.vector.SyncVectorEnv
-        envs = {}
-        for task_id, task in enumerate(self.tasks):
-            factories = [lambda task=task: MetaWorldStateEnv(task, **self.gym_kwargs) for _ in range(n_envs)]
-            envs[task_id] = vector_cls(factories, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
-        return {"metaworld_state": envs}
+        return {"metaworld_state": {
+            task_id: make_vector_env(lambda task=task: MetaWorldStateEnv(task, **self.gym_kwargs), n_envs,
+                                     use_async_envs)
+            for task_id, task in enumerate(self.tasks)}}

@@ -1,5 +1,5 @@
-"""Goal bookkeeping, multimodality metrics and MuJoCo helpers shared by the multi-goal envs (ant_multimodal, maze,
-kitchen).
+"""Goals of the multi-goal envs (ant_multimodal, maze, kitchen): bookkeeping, VQ-BeT's multimodality metrics, and
+the observation space, dataset features and config the goal-visiting envs share.
 
 Each episode records which goals (or tasks) were reached and in which order. `info` carries
 `goals_reached` (count), `goal_order` (indices in the env's goal list, first reached first) and `is_success`
@@ -13,23 +13,16 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Callable, Hashable, Iterable, Sequence
 from dataclasses import dataclass, field
-from types import ModuleType
 from typing import ClassVar
 
 import gymnasium as gym
-import mujoco
 import numpy as np
 from gymnasium import spaces
-from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.configs.types import PolicyFeature
 from lerobot.envs.configs import EnvConfig
-from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE
 
-# "state": proprioception and goal flags only; "pixels_state": also a camera image (`observation.image`).
-OBS_TYPES = ("state", "pixels_state")
-# How LeRobot maps these envs' observation keys to policy features (`EnvConfig.features_map`).
-FEATURES_MAP = {"action": ACTION, "agent_pos": OBS_STATE, "environment_state": OBS_ENV_STATE, "pixels": OBS_IMAGE}
-# Marker colours of goals 0..3 in rendered frames (red, green, blue, yellow).
-GOAL_COLOURS = ((1.0, 0.2, 0.2, 0.6), (0.2, 0.8, 0.2, 0.6), (0.2, 0.4, 1.0, 0.6), (0.9, 0.8, 0.1, 0.6))
+from lerobot_quest.envs.common import FEATURES_MAP, check_obs_type, env_policy_features, image_feature, make_vector_env
+
 
 
 class GoalProgress:
@@ -99,69 +92,6 @@ def goal_order_entropy(orders: Sequence[Sequence[Hashable]], length: int | None 
     return float(max(0.0, -(p * np.log2(p)).sum()))
 
 
-def add_goal_markers(spec: mujoco.MjSpec, goals: Sequence[Sequence[float]], radius: float,
-                     rgba: Sequence[Sequence[float]]) -> None:
-    """Flat, non-colliding discs of the reach radius at the goal points, so rendered videos show the goals."""
-    for i, (goal, colour) in enumerate(zip(goals, rgba, strict=True)):
-        spec.worldbody.add_site(name=f"goal_{i}", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                                pos=[goal[0], goal[1], 0.0], size=[radius, 0.005, 0.0], rgba=list(colour))
-
-
-def add_walls(spec: mujoco.MjSpec, boxes: Sequence[tuple[Sequence[float], Sequence[float]]],
-              friction: Sequence[float] = (1.0, 0.005, 0.0001), rgba: Sequence[float] = (0.4, 0.4, 0.4, 1.0)) -> None:
-    """Colliding box walls, each given as (centre xyz, half-sizes xyz); MuJoCo's default friction unless given."""
-    for i, (pos, size) in enumerate(boxes):
-        spec.worldbody.add_geom(name=f"wall_{i}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=list(pos), size=list(size),
-                                friction=list(friction), rgba=list(rgba), contype=1, conaffinity=1)
-
-
-def fast_render_settings(model: mujoco.MjModel) -> None:
-    """No shadows or reflections: software-GL frames get 4-13x cheaper (research/envs.md §2)."""
-    model.vis.quality.shadowsize = 0
-    model.mat_reflectance[:] = 0.0
-
-
-def make_vector_env(factory: Callable[[], gym.Env], n_envs: int, use_async_envs: bool) -> gym.vector.VectorEnv:
-    """`n_envs` copies of an env, as LeRobot's own EnvConfig.create_envs builds them (same-step autoreset)."""
-    vector_cls = gym.vector.AsyncVectorEnv if use_async_envs and n_envs > 1 else gym.vector.SyncVectorEnv
-    return vector_cls([factory for _ in range(n_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
-
-
-def import_gymnasium_robotics(env_type: str) -> ModuleType:
-    """gymnasium-robotics (an optional extra), imported when an env that needs it is built."""
-    try:
-        import gymnasium_robotics
-    except ImportError as err:
-        raise ImportError(f"env.type={env_type} needs gymnasium-robotics: "
-                          "pip install 'lerobot_policy_quest[kitchen]'") from err
-    return gymnasium_robotics
-
-
-def check_obs_type(obs_type: str) -> str:
-    if obs_type not in OBS_TYPES:
-        raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
-    return obs_type
-
-
-def image_feature(image_size: int) -> dict:
-    """The LeRobotDataset feature of a square RGB camera (`observation.image`)."""
-    return {"dtype": "image", "shape": (image_size, image_size, 3), "names": ["height", "width", "channel"]}
-
-
-def env_policy_features(action_dim: int, state_dim: int, n_goals: int, obs_type: str,
-                        image_size: int) -> dict[str, PolicyFeature]:
-    """`EnvConfig.features` of these envs: action, agent_pos, the goal flags (if `n_goals`) and the camera."""
-    features = {
-        "action": PolicyFeature(type=FeatureType.ACTION, shape=(action_dim,)),
-        "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(state_dim,)),
-    }
-    if n_goals:
-        features["environment_state"] = PolicyFeature(type=FeatureType.ENV, shape=(n_goals,))
-    if check_obs_type(obs_type) == "pixels_state":
-        features["pixels"] = PolicyFeature(type=FeatureType.VISUAL, shape=(image_size, image_size, 3))
-    return features
-
-
 def goal_observation_space(state_dim: int, n_goals: int, obs_type: str, image_size: int) -> spaces.Dict:
     """agent_pos, the reached-goal flags (environment_state) and, with `pixels_state`, the camera."""
     spaces_dict = {
@@ -182,7 +112,7 @@ def goal_dataset_features(state_names: Sequence[str], goal_names: Sequence[str],
         "action": {"dtype": "float32", "shape": (len(action_names),), "names": list(action_names)},
     }
     if check_obs_type(obs_type) == "pixels_state":
-        features["observation.image"] = image_feature(image_size)
+        features["observation.image"] = image_feature(image_size, image_size)
     return features
 
 

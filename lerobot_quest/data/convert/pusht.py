@@ -21,6 +21,7 @@ from tqdm import tqdm
 from lerobot_quest.data.convert.inputs import (ConvertConfig, ConvertInputError, check_finite, check_length,
                                                check_shape, optional_import, read_array)
 from lerobot_quest.data.writer import Frame, episode_frames, write_dataset
+from lerobot_quest.envs.common import image_feature
 
 PUSHT_FPS = 10
 OBS_TYPES = ("pixels_agent_pos", "environment_state_agent_pos")
@@ -41,8 +42,7 @@ def pusht_features(obs_type: str, image_shape: tuple[int, int, int] | None) -> d
     features = {"observation.state": {"dtype": "float32", "shape": (2,), "names": ["agent_x", "agent_y"]},
                 "action": {"dtype": "float32", "shape": (2,), "names": ["target_x", "target_y"]}}
     if obs_type == "pixels_agent_pos":
-        features["observation.image"] = {"dtype": "image", "shape": image_shape,
-                                          "names": ["height", "width", "channel"]}
+        features["observation.image"] = image_feature(*image_shape[:2])
     else:
         features["observation.environment_state"] = {
             "dtype": "float32", "shape": (16,), "names": [f"keypoint_{i}_{axis}" for i in range(8) for axis in "xy"]}

@@ -1,0 +1,57 @@
+"""What every env of this package builds the same way: observation types, LeRobot's feature map, the policy and
+dataset features of the observations, vector envs, and the optional gymnasium-robotics import."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from types import ModuleType
+
+import gymnasium as gym
+from lerobot.configs.types import FeatureType, PolicyFeature
+from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE
+
+# "state": proprioception and the environment state only; "pixels_state": also a camera image (`observation.image`).
+OBS_TYPES = ("state", "pixels_state")
+# How LeRobot maps these envs' observation keys to policy features (`EnvConfig.features_map`).
+FEATURES_MAP = {"action": ACTION, "agent_pos": OBS_STATE, "environment_state": OBS_ENV_STATE, "pixels": OBS_IMAGE}
+
+
+def check_obs_type(obs_type: str) -> str:
+    if obs_type not in OBS_TYPES:
+        raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
+    return obs_type
+
+
+def image_feature(height: int, width: int) -> dict:
+    """The LeRobotDataset feature of an RGB camera (`observation.image`, `observation.images.*`)."""
+    return {"dtype": "image", "shape": (height, width, 3), "names": ["height", "width", "channel"]}
+
+
+def env_policy_features(action_dim: int, state_dim: int, env_state_dim: int, obs_type: str,
+                        image_size: int) -> dict[str, PolicyFeature]:
+    """`EnvConfig.features`: action, agent_pos, environment_state (if `env_state_dim`) and the camera."""
+    features = {
+        "action": PolicyFeature(type=FeatureType.ACTION, shape=(action_dim,)),
+        "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(state_dim,)),
+    }
+    if env_state_dim:
+        features["environment_state"] = PolicyFeature(type=FeatureType.ENV, shape=(env_state_dim,))
+    if check_obs_type(obs_type) == "pixels_state":
+        features["pixels"] = PolicyFeature(type=FeatureType.VISUAL, shape=(image_size, image_size, 3))
+    return features
+
+
+def make_vector_env(factory: Callable[[], gym.Env], n_envs: int, use_async_envs: bool) -> gym.vector.VectorEnv:
+    """`n_envs` copies of an env, as LeRobot's own EnvConfig.create_envs builds them (same-step autoreset)."""
+    vector_cls = gym.vector.AsyncVectorEnv if use_async_envs and n_envs > 1 else gym.vector.SyncVectorEnv
+    return vector_cls([factory for _ in range(n_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+
+
+def import_gymnasium_robotics(env_type: str) -> ModuleType:
+    """gymnasium-robotics (an optional extra), imported when an env that needs it is built."""
+    try:
+        import gymnasium_robotics
+    except ImportError as err:
+        raise ImportError(f"env.type={env_type} needs gymnasium-robotics: "
+                          "pip install 'lerobot_policy_quest[kitchen]'") from err
+    return gymnasium_robotics
