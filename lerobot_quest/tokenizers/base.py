@@ -6,9 +6,9 @@ sequence, so any tokenizer works under any prior (the QueST paper's FSQ-vs-VQ ab
 
 What a policy may use is declared here: `encode`, `decode`, `compute_loss`, the sizes (`codebook_size`,
 `tokens_per_chunk`, `token_steps`, `token_layers`, `prefix_codes`), `normalize` / `unnormalize` and
-`fine_tunable_decoder`. A tokenizer implements the four steps `encode` and `decode` are made of (`_latents`,
-`quantize_latents`, `codes_to_latents`, `decode_latents`) and registers itself once with `register_tokenizer`;
-the checks of actions and codes are the base's.
+`fine_tunable_decoder`. A tokenizer implements the four steps `encode` and `decode` are made of
+(`_encode_normalized`, `quantize_latents`, `codes_to_latents`, `decode_latents`) and registers itself once with
+`register_tokenizer`; the checks of actions and codes are the base's.
 """
 
 from __future__ import annotations
@@ -131,10 +131,15 @@ class ActionTokenizer(nn.Module, abc.ABC):
         """Raw actions -> the quantised vectors (B, n, dim) the decoder reads (for inspection plots)."""
         return self.quantize_latents(self._latents(actions))[0]
 
-    @abc.abstractmethod
     def _latents(self, actions: Tensor) -> Tensor:
-        """Raw actions (B, chunk_size, action_dim) -> encoder latents (B, n, dim); checks (`check_actions`) and
-        normalises them first."""
+        """Raw actions (B, chunk_size, action_dim) -> encoder latents (B, n, dim), once they passed
+        `check_actions`."""
+        self.check_actions(actions)
+        return self._encode_normalized(self.normalize(actions))
+
+    @abc.abstractmethod
+    def _encode_normalized(self, actions: Tensor) -> Tensor:
+        """Normalised actions (B, chunk_size, action_dim) -> encoder latents (B, n, dim)."""
 
     @abc.abstractmethod
     def quantize_latents(self, latents: Tensor) -> tuple[Tensor, Tensor]:

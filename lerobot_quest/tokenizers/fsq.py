@@ -124,9 +124,8 @@ class FSQSkillTokenizer(ActionTokenizer):
     def tokens_per_chunk(self) -> int:
         return self.config.chunk_size // self.config.downsample_factor
 
-    def _latents(self, actions: Tensor) -> Tensor:
-        self.check_actions(actions)
-        x = self.convs(self.action_proj(self.normalize(actions)).transpose(1, 2)).transpose(1, 2)
+    def _encode_normalized(self, actions: Tensor) -> Tensor:
+        x = self.convs(self.action_proj(actions).transpose(1, 2)).transpose(1, 2)
         return self.encoder(x + self.positions[: x.shape[1]])
 
     def quantize_latents(self, latents: Tensor) -> tuple[Tensor, Tensor]:

@@ -183,9 +183,8 @@ class ResidualVQTokenizer(ActionTokenizer):
 
     # ---- internals -------------------------------------------------------------------------------------
 
-    def _latents(self, actions: Tensor) -> Tensor:  # (B, chunk, A) -> (B, n_blocks, latent)
-        self.check_actions(actions)
-        return self.encoder(self.normalize(actions).reshape(actions.shape[0], self.n_blocks, -1))
+    def _encode_normalized(self, actions: Tensor) -> Tensor:  # (B, chunk, A) -> (B, n_blocks, latent)
+        return self.encoder(actions.reshape(actions.shape[0], self.n_blocks, -1))
 
     def _residual_vq(self, latents: Tensor, mask: Tensor | None = None,
                      freeze: bool = False) -> tuple[Tensor, Tensor, Tensor]:
