@@ -175,6 +175,7 @@ def convert(fmt: str, source: Path, root: Path, **flags):
     return run(config_cls(input=source, root=root, repo_id=f"local/{root.name}", **flags))
 
 
+@pytest.mark.slow
 def test_each_format_needs_only_its_own_extras():
     """Without gymnasium-robotics (the kitchen extra) LIBERO still converts; a kitchen format names the extra."""
     import subprocess
@@ -296,6 +297,7 @@ def test_episode_major_relay_kitchen(tmp_path):
     env.close()
 
 
+@pytest.mark.slow
 def test_lerobot_train_iterates_converted_libero(converted, tmp_path):
     """Two cameras, state and language tasks through both QueST stages."""
     _, root = converted["libero"]
@@ -304,6 +306,7 @@ def test_lerobot_train_iterates_converted_libero(converted, tmp_path):
     assert (tmp_path / "run" / "checkpoints" / "last" / "pretrained_model" / "model.safetensors").is_file()
 
 
+@pytest.mark.slow
 def test_cli_converts_then_refuses_to_overwrite(tmp_path):
     source = write_ant(tmp_path / "ant")
     root = tmp_path / "datasets" / "ant"

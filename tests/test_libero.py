@@ -14,6 +14,8 @@ import torch
 
 from tests.conftest import TINY_QUEST, load_json, run_cli, train
 
+pytestmark = pytest.mark.slow  # every test here builds LIBERO's env or runs the CLIs on its files
+
 SUITE, TASK_IDS, STEPS = "libero_spatial", (0, 1), 12
 SIZE = 128  # the released files' camera size
 # Where LIBERO's own instruction (the BDDL `:language`) differs from the string the env reports, per suite

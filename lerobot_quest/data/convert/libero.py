@@ -27,6 +27,7 @@ from tqdm import tqdm
 from lerobot_quest.data.convert.inputs import (ConvertConfig, ConvertInputError, check_finite, check_length,
                                                check_shape, hdf5_item, open_hdf5, read_array)
 from lerobot_quest.data.writer import Frame, episode_frames, write_dataset
+from lerobot_quest.envs.common import image_feature
 from lerobot_quest.envs.libero import LIBERO_SUITES, task_languages
 
 LIBERO_FPS = 20
@@ -56,8 +57,7 @@ class _Demo:
 
 
 def libero_features(image_shape: tuple[int, int, int]) -> dict:
-    features = {feature: {"dtype": "image", "shape": image_shape, "names": ["height", "width", "channel"]}
-                for feature in CAMERAS.values()}
+    features = {feature: image_feature(*image_shape[:2]) for feature in CAMERAS.values()}
     features["observation.state"] = {"dtype": "float32", "shape": (len(STATE_NAMES),), "names": STATE_NAMES}
     features["action"] = {"dtype": "float32", "shape": (ACTION_DIM,),
                           "names": ["dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"]}
