@@ -106,10 +106,13 @@ def test_a_task_outside_the_suites_is_refused_unless_the_file_instruction_is_ask
                    check=False)
     assert proc.returncode != 0 and "my_own_task" in proc.stderr and "--task_strings=file" in proc.stderr
     assert not (tmp_path / "out").exists()
-    dataset = _convert(renamed.parent, tmp_path / "own", "--task_strings=file")
+    from lerobot_quest.data.convert.libero import LiberoConvertConfig, convert_libero
+
+    dataset = convert_libero(LiberoConvertConfig(input=renamed.parent, root=tmp_path / "own", repo_id="local/own",
+                                                 task_strings="file"))
     with h5py.File(renamed) as handle:
         instruction = json.loads(handle["data"].attrs["problem_info"])["language_instruction"]
-    assert list(dataset_tasks(dataset)) == [instruction]
+    assert list(dataset.meta.tasks.index) == [instruction]
 
 
 def dataset_tasks(root: Path) -> list[str]:
@@ -196,7 +199,8 @@ def test_data_loading_benchmark_smoke(release_files, tmp_path):
 
     script = Path(__file__).resolve().parents[1] / "benchmarks" / "data_loading.py"
     subprocess.run([sys.executable, str(script), "--files", str(release_files), "--presets", "quest_cpu.yaml",
-                    "--cpu-steps", "2", "--batch-size", "2", "--timed-samples", "2", "--results-dir", str(tmp_path)],
+                    "--cpu-steps", "2", "--batch-size", "2", "--workers", "0", "--timed-samples", "2",
+                    "--results-dir", str(tmp_path)],
                    check=True, capture_output=True, timeout=900)
     rows = load_json(tmp_path / "data_loading.json")
     # torchcodec's rows too where FFmpeg is installed
