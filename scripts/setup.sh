@@ -8,7 +8,10 @@ if [ ! -x .venv/bin/python ]; then
   python3 -c 'import sys; assert sys.version_info[:2] >= (3, 12), f"need Python 3.12, found {sys.version}"'
   python3 -m venv .venv
 fi
-.venv/bin/pip install --quiet --upgrade pip
-.venv/bin/pip install --quiet -e ".[${extras}]"
+# Without .venv/bin on PATH: [libero] builds egl_probe with `cmake` from PATH, and the venv's cmake wheel cannot
+# run inside pip's isolated build ("No module named 'cmake'"), so the system's cmake must be the one found.
+pip_path=$(printf '%s' "$PATH" | tr ':' '\n' | grep -vxF "$PWD/.venv/bin" | paste -sd: -)
+PATH="$pip_path" .venv/bin/pip install --quiet --upgrade pip
+PATH="$pip_path" .venv/bin/pip install --quiet -e ".[${extras}]"
 export PATH="$PWD/.venv/bin:$PATH"
 export HF_HUB_OFFLINE=${HF_HUB_OFFLINE:-1} MUJOCO_GL=${MUJOCO_GL:-egl}
