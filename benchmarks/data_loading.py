@@ -86,10 +86,9 @@ def convert(files: Path, root: Path, flags: list[str]) -> float:
     return time.perf_counter() - start
 
 
-def sample_ms(root: Path, backend: str | None, samples: int, preset_file: str) -> float:
-    """Milliseconds per `dataset[i]` with the preset's query, over seeded random frames, after a warm-up pass over
+def sample_ms(root: Path, backend: str | None, samples: int, policy: PreTrainedConfig) -> float:
+    """Milliseconds per `dataset[i]` with the policy's query, over seeded random frames, after a warm-up pass over
     as many (the first reads of a freshly written dataset are several times slower)."""
-    policy = draccus.parse(PreTrainedConfig, config_path=harness.CONFIGS / "policy" / preset_file, args=[])
     meta = LeRobotDatasetMetadata(f"local/{root.name}", root=root)
     dataset = LeRobotDataset(f"local/{root.name}", root=root, video_backend=backend,
                              delta_timestamps=resolve_delta_timestamps(policy, meta))
@@ -118,25 +117,28 @@ def main() -> None:
     work = args.work_dir or Path(tempfile.mkdtemp(prefix="data_loading_"))
     files = args.files or record(work / "files", mode)
     convert_s = {dataset: convert(files, work / f"libero_{dataset}", flags) for dataset, flags in DATASETS.items()}
+    dataset_mb = {dataset: folder_mb(work / f"libero_{dataset}") for dataset in DATASETS}
     rows, data, unavailable = [], {}, []
     for preset in args.presets:
         steps = mode.libero_steps if preset == "quest_libero.yaml" else mode.cpu_steps
-        policy = [f"--policy=include {harness.CONFIGS / 'policy' / preset}", f"--policy.tokenizer_steps={steps // 2}"]
+        preset_path = harness.CONFIGS / "policy" / preset
+        query = draccus.parse(PreTrainedConfig, config_path=preset_path, args=[])
+        policy = [f"--policy=include {preset_path}", f"--policy.tokenizer_steps={steps // 2}"]
         for slug, (name, dataset, backend) in STORAGE.items():
             root = work / f"libero_{dataset}"
             if backend == "torchcodec" and get_safe_default_video_backend() != "torchcodec":
                 unavailable.append(name)
                 continue
-            load_ms = sample_ms(root, backend, mode.timed_samples, preset)
+            load_ms = sample_ms(root, backend, mode.timed_samples, query)
             print(f"{preset}, {name}: {load_ms:.1f} ms per sample; training", flush=True)
             flags = [f"--dataset.video_backend={backend}"] if backend else []
             result = harness.train([*policy, *flags], root, work / f"run_{Path(preset).stem}_{slug}", steps,
                                    mode.batch_size, SEED, log_freq=min(5, steps), num_workers=mode.workers)
             data[f"{preset}, {name}"] = {"sample_ms": load_ms, "convert_s": convert_s[dataset],
-                                         "dataset_mb": folder_mb(root), "data_s": result.data_s,
+                                         "dataset_mb": dataset_mb[dataset], "data_s": result.data_s,
                                          "update_s": result.update_s, "wall_s": result.wall_s}
             rows.append([preset, name, load_ms, load_ms * mode.batch_size / 1000, result.data_s, result.update_s,
-                         folder_mb(root), convert_s[dataset]])
+                         dataset_mb[dataset], convert_s[dataset]])
     meta = harness.machine_info(mode=args.mode, **vars(mode), files=str(files), frames=harness.dataset_frames(root))
     skipped = f" Not run: {', '.join(sorted(set(unavailable)))} (torchcodec cannot load: install FFmpeg)." \
         if unavailable else ""
