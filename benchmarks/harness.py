@@ -147,6 +147,19 @@ def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, b
     return result
 
 
+def record(settings: dict, root: Path) -> Path:
+    """Scripted demonstrations (`lerobot-quest-generate` with `settings`, GenerateConfig's fields) at `root`; the
+    same recording in a kept `--work-dir` is reused."""
+    from lerobot_quest.data.generate import GenerateConfig, generate
+
+    marker = root.parent / f"{root.name}.recorded.json"
+    if root.is_dir() and marker.is_file() and json.loads(marker.read_text()) == settings:
+        return root
+    generate(GenerateConfig(**settings, root=root, repo_id=f"local/{root.name}", overwrite=True))
+    marker.write_text(json.dumps(settings))
+    return root
+
+
 def checkpoints(output_dir: Path) -> dict[int, Path]:
     """The saved checkpoints of a lerobot-train run, by step."""
     return {int(d.name): d / "pretrained_model" for d in sorted((output_dir / "checkpoints").iterdir())

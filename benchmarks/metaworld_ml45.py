@@ -30,7 +30,6 @@ from pathlib import Path
 
 import harness
 
-from lerobot_quest.data.generate import GenerateConfig, generate
 from lerobot_quest.envs.metaworld import MetaWorldStateEnvConfig
 
 SEED = 0
@@ -90,14 +89,7 @@ ABLATIONS = tuple(harness.VARIANTS)  # run only when asked for with --peers
 
 
 def record(tasks: tuple[str, ...], episodes: int, root: Path, seed: int) -> Path:
-    """Scripted demonstrations; the same recording in a kept `--work-dir` is reused."""
-    marker = root.parent / f"{root.name}.recorded.json"
-    settings = {"tasks": list(tasks), "episodes_per_task": episodes, "seed": seed}
-    if root.is_dir() and marker.is_file() and json.loads(marker.read_text()) == settings:
-        return root
-    generate(GenerateConfig(**settings, root=root, repo_id=f"local/{root.name}", overwrite=True))
-    marker.write_text(json.dumps(settings))
-    return root
+    return harness.record({"tasks": list(tasks), "episodes_per_task": episodes, "seed": seed}, root)
 
 
 def evaluate(checkpoint: Path, tasks: tuple[str, ...], mode: Mode, replan: int | None = None) -> dict[str, float]:

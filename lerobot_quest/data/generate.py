@@ -3,6 +3,7 @@
     lerobot-quest-generate --env=metaworld --tasks='[button-press-v3]' --episodes_per_task=50 \
         --root=data/metaworld_button --repo_id=local/metaworld_button
     lerobot-quest-generate --env=maze --episodes_per_task=200 --root=data/maze --repo_id=local/maze
+    lerobot-quest-generate --env=pusht --episodes_per_task=200 --root=data/pusht --repo_id=local/pusht
 """
 
 from __future__ import annotations
@@ -16,31 +17,41 @@ from lerobot.utils.utils import init_logging
 
 from lerobot_quest.data.maze import maze_episodes
 from lerobot_quest.data.metaworld import metaworld_episodes
+from lerobot_quest.data.pusht import ExpertReport, pusht_episodes
 from lerobot_quest.data.writer import write_dataset
 from lerobot_quest.envs.maze import MAZE_FPS, maze_features
 from lerobot_quest.envs.metaworld import metaworld_features
+from lerobot_quest.envs.pusht import PUSHT_FPS, check_pusht_obs_type, pusht_features
 
-ENVS = ("metaworld", "maze")
+ENVS = ("metaworld", "maze", "pusht")
+# What --obs_type, --noise and --episode_length mean when not given, per env.
+ENV_DEFAULTS = {"metaworld": ("state", 0.1, 200), "maze": ("state", 0.1, 200), "pusht": ("pixels_agent_pos", 0.05, 300)}
 
 
 @dataclass
 class GenerateConfig:
-    # Which simulator's expert to record: "metaworld" or "maze" (the four-goal point mass, a random order each).
+    # Which simulator's expert to record: "metaworld", "maze" (the four-goal point mass, a random order each) or
+    # "pusht" (gym-pusht through LeRobot's pusht env, a planner on a copy of its physics: lerobot_quest.data.pusht).
     env: str = "metaworld"
-    # Tasks to record (MetaWorld v3 names, e.g. button-press-v3); the maze has one task and ignores this.
+    # Tasks to record (MetaWorld v3 names, e.g. button-press-v3); the maze and PushT have one task and ignore this.
     tasks: list[str] = field(default_factory=lambda: ["button-press-v3"])
-    # Successful episodes to keep per task (for the maze: in all).
+    # Successful episodes to keep per task (for the maze and PushT: in all).
     episodes_per_task: int = 50
     # Output folder (must not exist unless overwrite) and the repo id written into the dataset.
     root: Path = Path("data/metaworld")
     repo_id: str = "local/metaworld"
+    # Reset seeds derive from it (PushT's start at 10^6 + seed, away from lerobot-eval's seeds).
     seed: int = 0
-    # Std of the Gaussian noise added to expert actions (the QueST protocol uses 0.2).
-    noise: float = 0.1
-    # Steps before an attempt is abandoned.
-    episode_length: int = 200
-    # "state" or "pixels_state" (adds an image_size^2 camera: MetaWorld's corner2, the maze's top-down view).
-    obs_type: str = "state"
+    # metaworld, maze: std of the Gaussian noise added to expert actions (default 0.1; the QueST protocol uses
+    # 0.2). pusht: the fraction of steps replaced by a random perturbation (default 0.05), for recovery diversity.
+    noise: float | None = None
+    # Steps before an attempt is abandoned (default 200; pusht 300, LeRobot's pusht episode length).
+    episode_length: int | None = None
+    # metaworld, maze: "state" (default) or "pixels_state" (adds an image_size^2 camera: MetaWorld's corner2, the
+    # maze's top-down view). pusht: LeRobot's "pixels_agent_pos" (default: the 96x96 camera + agent position, as
+    # lerobot/pusht) or "environment_state_agent_pos" (the T's 16 keypoints + agent position).
+    obs_type: str | None = None
+    # metaworld, maze: the camera's size (PushT's is the env's 96x96).
     image_size: int = 128
     # pixels_state: store the camera as video (decoded frame by frame in training) rather than PNG in the rows.
     video: bool = True
@@ -52,16 +63,26 @@ def generate(cfg: GenerateConfig):
         raise ValueError(f"--env must be one of {ENVS}, got {cfg.env!r}")
     if cfg.episodes_per_task < 1:
         raise ValueError(f"--episodes_per_task must be >= 1, got {cfg.episodes_per_task}")
-    if cfg.env == "maze":
-        episodes = maze_episodes(cfg.episodes_per_task, cfg.seed, cfg.noise, cfg.episode_length, cfg.obs_type,
-                                 cfg.image_size)
-        fps, features, robot_type = MAZE_FPS, maze_features(cfg.obs_type, cfg.image_size), "point_mass"
+    default_obs_type, default_noise, default_length = ENV_DEFAULTS[cfg.env]
+    obs_type = cfg.obs_type or default_obs_type
+    noise = default_noise if cfg.noise is None else cfg.noise
+    episode_length = cfg.episode_length or default_length
+    if cfg.env == "pusht":
+        report = ExpertReport()
+        episodes = pusht_episodes(cfg.episodes_per_task, cfg.seed, noise, episode_length,
+                                  check_pusht_obs_type(obs_type), report)
+        fps, features, robot_type = PUSHT_FPS, pusht_features(obs_type, rewards=True), "2d pointer"
+    elif cfg.env == "maze":
+        episodes = maze_episodes(cfg.episodes_per_task, cfg.seed, noise, episode_length, obs_type, cfg.image_size)
+        fps, features, robot_type = MAZE_FPS, maze_features(obs_type, cfg.image_size), "point_mass"
     else:
-        episodes = metaworld_episodes(cfg.tasks, cfg.episodes_per_task, cfg.seed, cfg.noise, cfg.episode_length,
-                                      cfg.obs_type, cfg.image_size)
-        fps, features, robot_type = 80, metaworld_features(cfg.obs_type, cfg.image_size), "sawyer"
+        episodes = metaworld_episodes(cfg.tasks, cfg.episodes_per_task, cfg.seed, noise, episode_length,
+                                      obs_type, cfg.image_size)
+        fps, features, robot_type = 80, metaworld_features(obs_type, cfg.image_size), "sawyer"
     dataset = write_dataset(cfg.root, cfg.repo_id, fps=fps, features=features, episodes=episodes,
                             overwrite=cfg.overwrite, robot_type=robot_type, video=cfg.video)
+    if cfg.env == "pusht":
+        print(report)
     logging.info("wrote %d episodes (%d frames) to %s", dataset.num_episodes, dataset.num_frames, cfg.root)
     return dataset
 

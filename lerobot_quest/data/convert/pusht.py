@@ -21,10 +21,7 @@ from tqdm import tqdm
 from lerobot_quest.data.convert.inputs import (ConvertConfig, ConvertInputError, check_finite, check_length,
                                                check_shape, optional_import, read_array)
 from lerobot_quest.data.writer import Frame, episode_frames, write_dataset
-from lerobot_quest.envs.common import image_feature
-
-PUSHT_FPS = 10
-OBS_TYPES = ("pixels_agent_pos", "environment_state_agent_pos")
+from lerobot_quest.envs.pusht import PUSHT_FPS, PUSHT_TASK, check_pusht_obs_type, pusht_features
 
 
 @dataclass
@@ -34,19 +31,7 @@ class PushTConvertConfig(ConvertConfig):
     # Which of LeRobot's pusht observation pairs to write (the `--env.obs_type` to evaluate with).
     obs_type: str = "pixels_agent_pos"
     # Task string of every episode (the source has none).
-    task: str = "Push the T-shaped block onto the T-shaped target."
-
-
-def pusht_features(obs_type: str, image_shape: tuple[int, int, int] | None) -> dict:
-    """`image_shape` is the stored frame size (96x96x3 in the release); only used with pixels_agent_pos."""
-    features = {"observation.state": {"dtype": "float32", "shape": (2,), "names": ["agent_x", "agent_y"]},
-                "action": {"dtype": "float32", "shape": (2,), "names": ["target_x", "target_y"]}}
-    if obs_type == "pixels_agent_pos":
-        features["observation.image"] = image_feature(*image_shape[:2])
-    else:
-        features["observation.environment_state"] = {
-            "dtype": "float32", "shape": (16,), "names": [f"keypoint_{i}_{axis}" for i in range(8) for axis in "xy"]}
-    return features
+    task: str = PUSHT_TASK
 
 
 def tee_keypoints(block_pose: np.ndarray) -> np.ndarray:
@@ -85,8 +70,7 @@ def _array(store, key: str, source: Path):
 
 def scan_pusht(cfg: PushTConvertConfig) -> tuple[dict, np.ndarray]:
     """Check keys, shapes and episode boundaries; returns the arrays to read and the episode ends."""
-    if cfg.obs_type not in OBS_TYPES:
-        raise ValueError(f"--obs_type must be one of {OBS_TYPES}, got {cfg.obs_type!r}")
+    check_pusht_obs_type(cfg.obs_type)
     source = Path(cfg.input)
     store = _open_store(source)
     arrays = {"state": _array(store, "data/state", source), "action": _array(store, "data/action", source)}
@@ -136,7 +120,8 @@ def pusht_episodes(arrays: dict, ends: np.ndarray, cfg: PushTConvertConfig) -> I
 
 def convert_pusht(cfg: PushTConvertConfig):
     arrays, ends = scan_pusht(cfg)
-    image_shape = tuple(arrays["img"].shape[1:]) if "img" in arrays else None
-    return write_dataset(cfg.root, cfg.repo_id, fps=PUSHT_FPS, features=pusht_features(cfg.obs_type, image_shape),
+    image_shape = tuple(arrays["img"].shape[1:]) if "img" in arrays else (96, 96, 3)  # unused without images
+    features = pusht_features(cfg.obs_type, image_shape)
+    return write_dataset(cfg.root, cfg.repo_id, fps=PUSHT_FPS, features=features,
                          episodes=pusht_episodes(arrays, ends, cfg), overwrite=cfg.overwrite, video=cfg.video,
                          sources=[cfg.input], robot_type="2d pointer")
