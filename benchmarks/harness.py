@@ -147,17 +147,29 @@ def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, b
     return result
 
 
-def record(settings: dict, root: Path) -> Path:
-    """Scripted demonstrations (`lerobot-quest-generate` with `settings`, GenerateConfig's fields) at `root`; the
-    same recording in a kept `--work-dir` is reused."""
+def record(settings: dict, root: Path) -> tuple[Path, str | None]:
+    """Scripted demonstrations (`lerobot-quest-generate` with `settings`, GenerateConfig's fields) at `root`, and
+    what the expert achieved where it reports it (PushT); the same recording in a kept `--work-dir` is reused."""
     from lerobot_quest.data.generate import GenerateConfig, generate
+    from lerobot_quest.data.pusht import ExpertReport
 
     marker = root.parent / f"{root.name}.recorded.json"
-    if root.is_dir() and marker.is_file() and json.loads(marker.read_text()) == settings:
-        return root
-    generate(GenerateConfig(**settings, root=root, repo_id=f"local/{root.name}", overwrite=True))
-    marker.write_text(json.dumps(settings))
-    return root
+    if root.is_dir() and marker.is_file():
+        saved = json.loads(marker.read_text())
+        if saved.get("settings") == settings:
+            return root, saved.get("expert")
+    report = ExpertReport()
+    generate(GenerateConfig(**settings, root=root, repo_id=f"local/{root.name}", overwrite=True), report)
+    expert = str(report) if report.attempts else None
+    marker.write_text(json.dumps({"settings": settings, "expert": expert}))
+    return root, expert
+
+
+def video_backend() -> str:
+    """The decoder LeRobot picks for video datasets here (torchcodec needs the system's FFmpeg libraries)."""
+    from lerobot.utils.import_utils import get_safe_default_video_backend
+
+    return get_safe_default_video_backend()
 
 
 def checkpoints(output_dir: Path) -> dict[int, Path]:

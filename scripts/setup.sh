@@ -4,6 +4,15 @@
 set -euo pipefail
 extras=${1:-metaworld}
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
+# FFmpeg's libraries let torchcodec decode the datasets' videos; without them every LeRobot command prints
+# torchcodec's load errors and falls back to the slower PyAV (same frames). Installed where we may (root + apt).
+if ! ldconfig -p 2> /dev/null | grep libavcodec > /dev/null; then
+  if [ "$(id -u)" = 0 ] && command -v apt-get > /dev/null; then
+    (apt-get update -qq && apt-get install -y -qq ffmpeg > /dev/null) || echo "setup: ffmpeg not installed: PyAV decodes videos"
+  else
+    echo "setup: no FFmpeg libraries: install ffmpeg (e.g. sudo apt-get install ffmpeg) for torchcodec, else PyAV decodes videos"
+  fi
+fi
 if [ ! -x .venv/bin/python ]; then
   python3 -c 'import sys; assert sys.version_info[:2] >= (3, 12), f"need Python 3.12, found {sys.version}"'
   python3 -m venv .venv

@@ -80,3 +80,23 @@ def test_goal_orders_read_off_the_reached_flags():
     episodes = torch.tensor([0, 0, 0, 0, 1, 1])
     assert goal_orders(flags, episodes, [4, 1]) == [[1, 3, 0, 2], [2]]
     assert goal_orders(flags, episodes, [3, 1]) == [[1, 3, 0], [2]]
+
+
+@pytest.mark.slow
+def test_pusht_benchmark_smoke(tmp_path):
+    """Both settings, our two-stage peers and LeRobot's vqbet, one 5-step episode each (the numbers are not
+    tested); a second call with the same kept work dir reuses every recording, run and evaluation."""
+    args = ["--peers", "quest", "vqbet", "--demos", "1", "--tokenizer-epochs", "1", "--prior-epochs", "1",
+            "--curve-every", "1", "--episodes", "1", "--episode-length", "5", "--eval-batch", "1",
+            "--work-dir", str(tmp_path / "work")]
+    out = _run("pusht.py", tmp_path, *args)
+    assert set(out["results"]["state"]) == {"quest"} and set(out["results"]["image"]) == {"quest", "vqbet"}
+    # The tokenizer-stage checkpoint (epoch 1) of a two-stage peer is not evaluated; the last one is.
+    assert list(out["results"]["image"]["quest"]["curve"]) == ["2.0"]
+    assert "successful" in out["meta"]["expert"]
+    runs = sorted((tmp_path / "work").glob("*.result.json"))
+    stamps = [p.stat().st_mtime_ns for p in runs]
+    proc = subprocess.run([sys.executable, str(BENCHMARKS / "pusht.py"), *args, "--results-dir", str(tmp_path)],
+                          check=True, capture_output=True, text=True, timeout=900)
+    assert proc.stdout.count("reusing the finished run") == 3
+    assert [p.stat().st_mtime_ns for p in runs] == stamps

@@ -58,7 +58,8 @@ class GenerateConfig:
     overwrite: bool = False
 
 
-def generate(cfg: GenerateConfig):
+def generate(cfg: GenerateConfig, report: ExpertReport | None = None):
+    """Write the dataset and return it; `report` (PushT) is filled with the expert's success over all attempts."""
     if cfg.env not in ENVS:
         raise ValueError(f"--env must be one of {ENVS}, got {cfg.env!r}")
     if cfg.episodes_per_task < 1:
@@ -68,7 +69,7 @@ def generate(cfg: GenerateConfig):
     noise = default_noise if cfg.noise is None else cfg.noise
     episode_length = cfg.episode_length or default_length
     if cfg.env == "pusht":
-        report = ExpertReport()
+        report = report if report is not None else ExpertReport()
         episodes = pusht_episodes(cfg.episodes_per_task, cfg.seed, noise, episode_length,
                                   check_pusht_obs_type(obs_type), report)
         fps, features, robot_type = PUSHT_FPS, pusht_features(obs_type, rewards=True), "2d pointer"

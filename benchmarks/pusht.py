@@ -1,0 +1,258 @@
+"""PushT benchmark, state and image: quest and quest_vqbet against LeRobot's vqbet, diffusion and act.
+
+Every peer trains with `lerobot-train` on the same scripted-expert demonstrations (`lerobot-quest-generate
+--env=pusht`: the same episodes recorded once with the T's keypoints and once with the 96x96 camera), for the same
+number of epochs at the same batch size, and is evaluated with LeRobot's evaluator on LeRobot's pusht env on the
+same seeded episodes (seeds 1000+; the demonstrations' reset seeds start at 10^6). Reported per peer: the VQ-BeT
+paper's final and max coverage (gym-pusht's reward, clip(coverage / 0.95, 0, 1), at the last step and the best
+step of each episode: the reward VQ-BeT's and Diffusion Policy's PushT envs return) and LeRobot's `pc_success` /
+`avg_max_reward`, with success against epochs (a checkpoint every `curve_every` epochs).
+
+Settings: "state" (`environment_state_agent_pos`: 16 keypoints + agent position; LeRobot's vqbet needs a camera
+and sits it out) and "image" (`pixels_agent_pos`: 96x96 camera + agent position). The two-stage peers spend
+`tokenizer_epochs` on their tokenizer and the rest on the prior; the others train for all of them. A peer too slow
+for the budget on 2 cores gets `max_epochs[peer]` (its epochs are printed beside its numbers).
+
+    .venv/bin/python benchmarks/pusht.py                     # quick: 100 demos, 2 + 8 epochs (see MODES)
+    .venv/bin/python benchmarks/pusht.py --medium --work-dir=/tmp/bench_pusht   # ~3 h in the background
+    .venv/bin/python benchmarks/pusht.py --settings state --peers quest quest_vqbet   # a part of a run
+
+A kept `--work-dir` reuses finished recordings, runs and evaluations, so a run can be split over processes or
+sessions and finished by a last call with every peer. Writes benchmarks/results/pusht[_<mode>].{md,json,png}
+and <name>_curve.png.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import harness
+
+SEED = 0
+EVAL_SEED = 1000
+SETTINGS = {"state": "environment_state_agent_pos", "image": "pixels_agent_pos"}
+PEERS = {"state": ("quest", "quest_vqbet", "diffusion", "act"),
+         "image": ("quest", "quest_vqbet", "vqbet", "diffusion", "act")}
+PAPER = {"state": 0.78, "image": 0.68}  # VQ-BeT's final coverage on PushT (paper Table 2, human demonstrations)
+# LeRobot's peers as they are configured for PushT (the Hub's diffusion_pusht: 2 observations, horizon 16, 8
+# actions per plan, 84x84 random crops) with nothing downloaded (no ImageNet weights, GroupNorm) and, for a CPU,
+# diffusion's smaller U-Net with 10 DDIM steps. ACT has no PushT preset: chunks of 16 as diffusion's horizon, and
+# half its default width and depth (at its defaults one update took 12-15 s at batch 64 on the 2 cores).
+LEROBOT_PEER_ARGS = {
+    "diffusion": ("--policy.type=diffusion", "--policy.n_obs_steps=2", "--policy.horizon=16",
+                  "--policy.n_action_steps=8", "--policy.drop_n_last_frames=7", "--policy.pretrained_backbone_weights=null",
+                  "--policy.use_group_norm=true", *harness.DIFFUSION_TINY_ARGS),
+    "act": ("--policy.type=act", "--policy.chunk_size=16", "--policy.n_action_steps=8",
+            "--policy.pretrained_backbone_weights=null", "--policy.dim_model=256", "--policy.dim_feedforward=1600",
+            "--policy.n_encoder_layers=2", "--policy.n_vae_encoder_layers=2"),
+}
+IMAGE_ARGS = {"diffusion": ("--policy.crop_shape=[84,84]",)}
+
+
+@dataclass(frozen=True)
+class Mode:
+    demos: int
+    noise: float  # fraction of perturbation steps in the demonstrations
+    tokenizer_epochs: int
+    prior_epochs: int
+    batch_size: int
+    episodes: int  # evaluation episodes (one batch of `eval_batch` envs at a time)
+    curve_every: int = 0  # evaluate a checkpoint every this many epochs past the tokenizer stage (0: the last)
+    episode_length: int = 300  # LeRobot's pusht default
+    eval_batch: int = 10
+    # Epochs a slow peer gets instead of the full budget, per setting: {"image": {"vqbet": 6}}.
+    max_epochs: dict[str, dict[str, int]] = field(default_factory=dict)
+
+
+MODES = {
+    "quick": Mode(demos=100, noise=0.05, tokenizer_epochs=2, prior_epochs=8, batch_size=64, episodes=50,
+                  curve_every=5),
+    # Sized for about 3 hours of 2 cores for both settings (the image peers capped where they are slow).
+    "medium": Mode(demos=200, noise=0.05, tokenizer_epochs=5, prior_epochs=20, batch_size=64, episodes=50,
+                   curve_every=5, max_epochs={"image": {"vqbet": 10, "diffusion": 10, "act": 10}}),
+}
+
+
+def peer_args(peer: str, setting: str, tokenizer_steps: int) -> list[str]:
+    if peer == "quest":
+        return [f"--policy=include {harness.CONFIGS / 'policy' / 'quest_pusht.yaml'}",
+                f"--policy.tokenizer_steps={tokenizer_steps}"]
+    if peer == "quest_vqbet":
+        return [f"--policy=include {harness.CONFIGS / 'policy' / 'quest_vqbet_pusht.yaml'}",
+                f"--policy.tokenizer_steps={tokenizer_steps}"]
+    if peer == "vqbet":
+        return harness.peer_args("vqbet", tokenizer_steps)
+    return [*LEROBOT_PEER_ARGS[peer], *(IMAGE_ARGS.get(peer, ()) if setting == "image" else ())]
+
+
+def evaluate(checkpoint: Path, setting: str, mode: Mode) -> dict[str, float]:
+    """LeRobot's evaluation on `--env.type=pusht`, cached beside the checkpoint (a kept work dir reuses it)."""
+    from lerobot.envs.configs import PushtEnv
+
+    cache = checkpoint.parent / f"pusht_eval_{mode.episodes}x{mode.episode_length}_seed{EVAL_SEED}.json"
+    if cache.is_file():
+        return json.loads(cache.read_text())
+    # The env renders 96x96 frames whatever its config says; declare that size (LeRobot's default claims 384).
+    env = PushtEnv(obs_type=SETTINGS[setting], episode_length=mode.episode_length, observation_height=96,
+                   observation_width=96)
+    info = harness.evaluate(checkpoint, env, mode.episodes, batch_size=mode.eval_batch, seed=EVAL_SEED,
+                            episode_data=True)
+    episodes = info["episodes"]
+    index, rewards = episodes["episode_index"].numpy(), episodes["next.reward"].numpy()
+    final = [float(rewards[index == e][-1]) for e in range(mode.episodes)]
+    aggregated = info["aggregated"]
+    metrics = {"final_coverage": sum(final) / len(final), "max_coverage": aggregated["avg_max_reward"],
+               "pc_success": aggregated["pc_success"], "avg_max_reward": aggregated["avg_max_reward"],
+               "eval_s": aggregated["eval_s"]}
+    cache.write_text(json.dumps(metrics, indent=2))
+    return metrics
+
+
+def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: int) -> dict:
+    two_stage = peer in ("quest", "quest_vqbet", "vqbet")
+    budget = mode.tokenizer_epochs + mode.prior_epochs
+    epochs = min(budget, mode.max_epochs.get(setting, {}).get(peer, budget))
+    tokenizer_epochs = mode.tokenizer_epochs * epochs / budget if two_stage else 0  # keeps the stages' ratio
+    tokenizer_steps = round(tokenizer_epochs * spe)
+    total = epochs * spe
+    print(f"... {setting} {peer}: {epochs} epochs, {total} steps", flush=True)
+    out = work / f"{setting}_{peer}"
+    trained = harness.train(peer_args(peer, setting, tokenizer_steps), data, out, total, mode.batch_size, SEED,
+                            save_freq=mode.curve_every * spe or None)
+    curve, last = {}, {}
+    for step, checkpoint in harness.checkpoints(out).items():
+        epoch = round(step / spe, 2)
+        if step > tokenizer_steps or step == total:
+            last = evaluate(checkpoint, setting, mode)
+            curve[epoch] = last
+            print(f"    {setting} {peer} after {epoch} epochs: {last}", flush=True)
+    return {"epochs": epochs, "train": vars(trained), "metrics": last, "curve": curve}
+
+
+def markdown(meta: dict, mode: Mode, results: dict) -> str:
+    lines = ["# PushT, state and image (LeRobot's pusht env)", "", harness.meta_line(meta), "",
+             f"Mode `{meta['mode']}`: {mode.demos} scripted-expert demonstrations ({meta['frames']} frames, "
+             f"{mode.noise:.0%} perturbation steps; the expert: {meta['expert']}), "
+             f"{mode.tokenizer_epochs} tokenizer + {mode.prior_epochs} prior epochs for the two-stage peers "
+             f"(the others train for the sum) at batch {mode.batch_size}, unless the epochs column says less; "
+             f"{mode.episodes} seeded episodes of at most {mode.episode_length} steps (seeds {EVAL_SEED}+). "
+             "Coverage is gym-pusht's reward, clip(coverage / 0.95, 0, 1): final = at the episode's last step, "
+             f"max = its best step (VQ-BeT's metrics). Video decoding: {meta['video_backend']}.", ""]
+    for setting, peers in results.items():
+        lines += [f"## {setting.capitalize()} PushT (`--env.obs_type={SETTINGS[setting]}`)", ""]
+        rows = [[peer, r["epochs"], r["metrics"]["final_coverage"], r["metrics"]["max_coverage"],
+                 r["metrics"]["pc_success"], r["train"]["wall_s"] / 60, r["train"]["update_s"]]
+                for peer, r in peers.items()]
+        lines += harness.md_table(["peer", "epochs", "final coverage", "max coverage", "pc_success",
+                                   "train wall (min)", "update (s)"], rows)
+        epochs = sorted({float(e) for r in peers.values() for e in r["curve"]})
+        if len(epochs) > 1:
+            lines += ["", "pc_success against training epochs:", ""]
+            rows = [[e, *(r["curve"].get(e, r["curve"].get(str(e), {})).get("pc_success") for r in peers.values())]
+                    for e in epochs]
+            lines += harness.md_table(["epochs", *peers], rows)
+        lines += ["", f"VQ-BeT paper, {setting} PushT (human demonstrations): final coverage {PAPER[setting]}.", ""]
+    lines += ["## Targets", ""]
+    lines += harness.md_table(["target", "measured", "met"], targets(results))
+    return "\n".join(lines) + "\n"
+
+
+def targets(results: dict) -> list[list[object]]:
+    def row(name: str, ok: bool, shown: str) -> list[object]:
+        return [name, shown, "yes" if ok else "**no**"]
+
+    rows = []
+    for setting, peers in results.items():
+        final = {p: r["metrics"]["final_coverage"] for p, r in peers.items()}
+        success = {p: r["metrics"]["pc_success"] for p, r in peers.items()}
+        lerobot = [p for p in peers if not p.startswith("quest")]
+        for ours in ("quest", "quest_vqbet"):
+            if ours in final:
+                rows.append(row(f"{setting}: {ours} final coverage >= {PAPER[setting]}", final[ours] >= PAPER[setting],
+                                f"{final[ours]:.3f}"))
+        if {"quest", "quest_vqbet"} <= set(final) and setting == "state":
+            rows.append(row("state: quest >= quest_vqbet (final coverage)", final["quest"] >= final["quest_vqbet"],
+                            f"{final['quest']:.3f} vs {final['quest_vqbet']:.3f}"))
+        if lerobot:
+            best = max(lerobot, key=lambda p: success[p])
+            margin = 5.0 if setting == "state" else 0.0
+            for ours in ("quest", "quest_vqbet"):
+                if ours in success:
+                    rows.append(row(f"{setting}: {ours} pc_success >= best LeRobot peer + {margin:.0f}",
+                                    success[ours] >= success[best] + margin,
+                                    f"{success[ours]:.1f} vs {best} {success[best]:.1f}"))
+    return rows
+
+
+def plot(results: dict, path: Path, key: str = "metrics") -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(results), figsize=(6 * len(results), 4.5), squeeze=False)
+    for ax, (setting, peers) in zip(axes[0], results.items()):
+        if key == "curve":
+            for peer, r in peers.items():
+                epochs = sorted(float(e) for e in r["curve"])
+                values = [r["curve"].get(e, r["curve"].get(str(e)))["pc_success"] for e in epochs]
+                ax.plot(epochs, values, marker="o", label=peer)
+            ax.set_xlabel("training epochs (tokenizer stage included)")
+            ax.set_ylabel("pc_success (%)")
+            ax.set_ylim(0, 100)
+            ax.legend(fontsize=8)
+        else:
+            names = list(peers)
+            for i, metric in enumerate(("final_coverage", "max_coverage")):
+                ax.bar([x + (i - 0.5) * 0.4 for x in range(len(names))],
+                       [peers[p]["metrics"][metric] for p in names], 0.4, label=metric.replace("_", " "))
+            ax.axhline(PAPER[setting], color="gray", linestyle="--", linewidth=1, label="VQ-BeT paper (final)")
+            ax.set_xticks(range(len(names)), [f"{p}\n{peers[p]['epochs']} ep" for p in names], fontsize=8)
+            ax.set_ylim(0, 1)
+            ax.set_ylabel("coverage")
+            ax.legend(fontsize=8)
+        ax.set_title(f"{setting} PushT")
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = harness.mode_parser(__doc__, MODES)
+    parser.add_argument("--settings", nargs="+", choices=list(SETTINGS), default=list(SETTINGS))
+    parser.add_argument("--peers", nargs="+", choices=sorted({p for ps in PEERS.values() for p in ps}),
+                        help="default: every peer of each setting")
+    parser.add_argument("--work-dir", type=Path, help="keep datasets, runs and evaluations here (default: temp dir)")
+    parser.add_argument("--name", help="results file name (default: pusht[_<mode>])")
+    args = parser.parse_args()
+    mode = harness.resolve_mode(args, MODES)
+    name = args.name or ("pusht" if args.mode == "quick" else f"pusht_{args.mode}")
+    work = args.work_dir or Path(tempfile.mkdtemp(prefix="bench_pusht_"))
+    work.mkdir(parents=True, exist_ok=True)
+    try:
+        results = {}
+        for setting in args.settings:
+            data, expert = harness.record({"env": "pusht", "obs_type": SETTINGS[setting],
+                                           "episodes_per_task": mode.demos, "seed": SEED, "noise": mode.noise},
+                                          work / f"pusht_{setting}")
+            frames = harness.dataset_frames(data)
+            spe = harness.steps_per_epoch(data, mode.batch_size)
+            peers = [p for p in PEERS[setting] if args.peers is None or p in args.peers]
+            results[setting] = {peer: run_peer(peer, setting, data, work, mode, spe) for peer in peers}
+        meta = harness.machine_info(mode=args.mode, seed=SEED, eval_seed=EVAL_SEED, frames=frames, expert=expert,
+                                    video_backend=harness.video_backend(), **vars(mode))
+        harness.write_results(args.results_dir, name, meta, {"results": results}, markdown(meta, mode, results))
+        plot(results, args.results_dir / f"{name}.png")
+        plot(results, args.results_dir / f"{name}_curve.png", key="curve")
+    finally:
+        if args.work_dir is None:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
