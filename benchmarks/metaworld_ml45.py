@@ -89,7 +89,7 @@ ABLATIONS = tuple(harness.VARIANTS)  # run only when asked for with --peers
 
 
 def record(tasks: tuple[str, ...], episodes: int, root: Path, seed: int) -> Path:
-    return harness.record({"tasks": list(tasks), "episodes_per_task": episodes, "seed": seed}, root)
+    return harness.record({"tasks": list(tasks), "episodes_per_task": episodes, "seed": seed}, root)[0]
 
 
 def evaluate(checkpoint: Path, tasks: tuple[str, ...], mode: Mode, replan: int | None = None) -> dict[str, float]:
