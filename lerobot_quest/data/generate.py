@@ -17,10 +17,12 @@ from lerobot.utils.utils import init_logging
 from lerobot_quest.data.maze import maze_episodes
 from lerobot_quest.data.metaworld import metaworld_episodes
 from lerobot_quest.data.writer import write_dataset
+from lerobot_quest.envs.common import OBS_TYPES, check_obs_type
 from lerobot_quest.envs.maze import MAZE_FPS, maze_features
-from lerobot_quest.envs.metaworld import metaworld_features
+from lerobot_quest.envs.metaworld import METAWORLD_OBS_TYPES, metaworld_features
 
-ENVS = ("metaworld", "maze")
+# The simulators with an expert, and the observation types each records.
+ENVS = {"metaworld": METAWORLD_OBS_TYPES, "maze": OBS_TYPES}
 
 
 @dataclass
@@ -39,17 +41,20 @@ class GenerateConfig:
     noise: float = 0.1
     # Steps before an attempt is abandoned.
     episode_length: int = 200
-    # "state" or "pixels_state" (adds an image_size^2 camera: MetaWorld's corner2, the maze's top-down view).
+    # "state" or "pixels_state" (adds an image_size^2 camera: MetaWorld's corner2, the maze's top-down view);
+    # MetaWorld also "pixels_robot_state", the QueST authors' observation: the camera and the hand position +
+    # gripper of this and the previous frame (8), no object or goal state (env.obs_type of metaworld_state).
     obs_type: str = "state"
     image_size: int = 128
-    # pixels_state: store the camera as video (decoded frame by frame in training) rather than PNG in the rows.
+    # pixels_*: store the camera as video (decoded frame by frame in training) rather than PNG in the rows.
     video: bool = True
     overwrite: bool = False
 
 
 def generate(cfg: GenerateConfig):
     if cfg.env not in ENVS:
-        raise ValueError(f"--env must be one of {ENVS}, got {cfg.env!r}")
+        raise ValueError(f"--env must be one of {tuple(ENVS)}, got {cfg.env!r}")
+    check_obs_type(cfg.obs_type, ENVS[cfg.env], f"--obs_type of --env={cfg.env}")
     if cfg.episodes_per_task < 1:
         raise ValueError(f"--episodes_per_task must be >= 1, got {cfg.episodes_per_task}")
     if cfg.env == "maze":

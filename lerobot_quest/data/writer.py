@@ -134,11 +134,12 @@ def atomic_dataset_dir(root: Path, overwrite: bool = False, sources: Iterable[Pa
 
 
 def env_frame(obs: dict[str, np.ndarray], action: np.ndarray, task: str) -> Frame:
-    """A dataset frame from an observation of our state envs (`agent_pos`, `environment_state`, optional
+    """A dataset frame from an observation of our state envs (`agent_pos`, optional `environment_state` and
     `pixels`, named as the env configs' features_map names them) and the action taken from it."""
-    frame: Frame = {"observation.state": obs["agent_pos"].astype(np.float32),
-                    "observation.environment_state": obs["environment_state"].astype(np.float32),
-                    "action": action, "task": task}
+    frame: Frame = {"observation.state": obs["agent_pos"].astype(np.float32)}
+    if "environment_state" in obs:
+        frame["observation.environment_state"] = obs["environment_state"].astype(np.float32)
+    frame.update(action=action, task=task)
     if "pixels" in obs:
         frame["observation.image"] = obs["pixels"]
     return frame

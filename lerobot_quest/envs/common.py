@@ -11,15 +11,24 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE
 
 # "state": proprioception and the environment state only; "pixels_state": also a camera image (`observation.image`).
+# An env may offer more (MetaWorld: `METAWORLD_OBS_TYPES`); every obs type whose name starts with "pixels" has the
+# camera.
 OBS_TYPES = ("state", "pixels_state")
 # How LeRobot maps these envs' observation keys to policy features (`EnvConfig.features_map`).
 FEATURES_MAP = {"action": ACTION, "agent_pos": OBS_STATE, "environment_state": OBS_ENV_STATE, "pixels": OBS_IMAGE}
 
 
-def check_obs_type(obs_type: str) -> str:
-    if obs_type not in OBS_TYPES:
-        raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
+def check_obs_type(obs_type: str, allowed: tuple[str, ...] = OBS_TYPES, flag: str = "env.obs_type") -> str:
+    """`obs_type` if the env offers it; otherwise an error naming `flag` (the env config's field, or the
+    generator's `--obs_type`) and the choices."""
+    if obs_type not in allowed:
+        raise ValueError(f"{flag} must be one of {allowed}, got {obs_type!r}")
     return obs_type
+
+
+def has_camera(obs_type: str) -> bool:
+    """Whether observations of this (checked) obs type include the camera image."""
+    return obs_type.startswith("pixels")
 
 
 def image_feature(height: int, width: int) -> dict:
@@ -27,16 +36,17 @@ def image_feature(height: int, width: int) -> dict:
     return {"dtype": "image", "shape": (height, width, 3), "names": ["height", "width", "channel"]}
 
 
-def env_policy_features(action_dim: int, state_dim: int, env_state_dim: int, obs_type: str,
-                        image_size: int) -> dict[str, PolicyFeature]:
-    """`EnvConfig.features`: action, agent_pos, environment_state (if `env_state_dim`) and the camera."""
+def env_policy_features(action_dim: int, state_dim: int, env_state_dim: int, obs_type: str, image_size: int,
+                        obs_types: tuple[str, ...] = OBS_TYPES) -> dict[str, PolicyFeature]:
+    """`EnvConfig.features`: action, agent_pos, environment_state (if `env_state_dim`) and the camera (for the
+    obs types that have one); `obs_types`: the ones the env offers."""
     features = {
         "action": PolicyFeature(type=FeatureType.ACTION, shape=(action_dim,)),
         "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(state_dim,)),
     }
     if env_state_dim:
         features["environment_state"] = PolicyFeature(type=FeatureType.ENV, shape=(env_state_dim,))
-    if check_obs_type(obs_type) == "pixels_state":
+    if has_camera(check_obs_type(obs_type, obs_types)):
         features["pixels"] = PolicyFeature(type=FeatureType.VISUAL, shape=(image_size, image_size, 3))
     return features
 

@@ -3,6 +3,8 @@
 LeRobot's own `metaworld` env renders 480x480 pixels on every step, which is slow on a CPU. This one
 returns MetaWorld's 39-d state (`environment_state`) and the hand position + gripper (`agent_pos`), with
 pixels from the `corner2` camera optional, and offers the task's scripted expert for demonstrations.
+`obs_type="pixels_robot_state"` is the QueST authors' MetaWorld observation instead: the camera and the hand
+position + gripper of this and the previous frame, no object or goal state.
 """
 
 from __future__ import annotations
@@ -16,9 +18,28 @@ from gymnasium import spaces
 from lerobot.configs.types import PolicyFeature
 from lerobot.envs.configs import EnvConfig
 
-from lerobot_quest.envs.common import FEATURES_MAP, check_obs_type, env_policy_features, image_feature, make_vector_env
+from lerobot_quest.envs.common import (FEATURES_MAP, OBS_TYPES, check_obs_type, env_policy_features, has_camera,
+                                       image_feature, make_vector_env)
 
 STATE_DIM, AGENT_POS_DIM, ACTION_DIM = 39, 4, 4
+# The QueST authors' observation (quest/utils/metaworld_utils.py, MetaWorldWrapper.make_obs, and
+# config/task/metaworld_base.yaml): the corner2 camera and `robot_states` = MetaWorld's state[:4] (hand position,
+# gripper opening) and state[18:22] (the same of the previous frame, which MetaWorld's reset sets to the current
+# one), nothing of the objects or the goal.
+AUTHORS_OBS_TYPE = "pixels_robot_state"
+METAWORLD_OBS_TYPES = (*OBS_TYPES, AUTHORS_OBS_TYPE)
+ROBOT_STATE_INDEX = (0, 1, 2, 3, 18, 19, 20, 21)
+HAND_NAMES = ["hand_x", "hand_y", "hand_z", "gripper"]
+# Where the authors (and LeRobot's own metaworld env) put the corner2 camera: nearer the table than MetaWorld's
+# xml (1.3, -0.2, 1.1), same orientation. Used with `pixels_robot_state` only.
+AUTHORS_CORNER2_POS = (0.75, 0.075, 0.7)
+
+
+def state_dims(obs_type: str) -> tuple[int, int]:
+    """(agent_pos, environment_state) sizes of a MetaWorld obs type; 0: no environment_state."""
+    if check_obs_type(obs_type, METAWORLD_OBS_TYPES) == AUTHORS_OBS_TYPE:
+        return len(ROBOT_STATE_INDEX), 0
+    return AGENT_POS_DIM, STATE_DIM
 
 
 def task_description(task: str) -> str:
@@ -38,14 +59,18 @@ def expert_policy(task: str):
 
 
 def metaworld_features(obs_type: str, image_size: int) -> dict:
-    """LeRobotDataset features of MetaWorld recordings (`obs_type` "state" or "pixels_state")."""
-    features = {
-        "observation.state": {"dtype": "float32", "shape": (AGENT_POS_DIM,),
-                              "names": ["hand_x", "hand_y", "hand_z", "gripper"]},
-        "observation.environment_state": {"dtype": "float32", "shape": (STATE_DIM,), "names": None},
-        "action": {"dtype": "float32", "shape": (ACTION_DIM,), "names": ["dx", "dy", "dz", "grip"]},
-    }
-    if obs_type == "pixels_state":
+    """LeRobotDataset features of MetaWorld recordings: the env's observations for `obs_type` (one of
+    METAWORLD_OBS_TYPES), so a policy trained on them is evaluated with `--env.obs_type` the same."""
+    if check_obs_type(obs_type, METAWORLD_OBS_TYPES) == AUTHORS_OBS_TYPE:
+        features = {"observation.state": {"dtype": "float32", "shape": (len(ROBOT_STATE_INDEX),),
+                                          "names": HAND_NAMES + [f"prev_{name}" for name in HAND_NAMES]}}
+    else:
+        features = {
+            "observation.state": {"dtype": "float32", "shape": (AGENT_POS_DIM,), "names": HAND_NAMES},
+            "observation.environment_state": {"dtype": "float32", "shape": (STATE_DIM,), "names": None},
+        }
+    features["action"] = {"dtype": "float32", "shape": (ACTION_DIM,), "names": ["dx", "dy", "dz", "grip"]}
+    if has_camera(obs_type):
         features["observation.image"] = image_feature(image_size, image_size)
     return features
 
@@ -58,7 +83,7 @@ class MetaWorldStateEnv(gym.Env):
     def __init__(self, task: str, obs_type: str = "state", episode_length: int = 200, image_size: int = 128,
                  camera_name: str = "corner2"):
         super().__init__()
-        check_obs_type(obs_type)
+        agent_pos_dim, env_state_dim = state_dims(obs_type)
         import metaworld
         from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 
@@ -77,19 +102,24 @@ class MetaWorldStateEnv(gym.Env):
         self._env._freeze_rand_vec = False  # new object/goal positions on every reset ...
         self._env.seeded_rand_vec = True  # ... drawn from the reset seed
         self._env.model.vis.quality.shadowsize = 0  # shadows dominate software-GL render time (videos too)
+        if obs_type == AUTHORS_OBS_TYPE and camera_name == "corner2":
+            self._env.model.cam_pos[self._env.model.camera("corner2").id] = AUTHORS_CORNER2_POS
         self._steps = 0
-        spaces_dict = {
-            "agent_pos": spaces.Box(-np.inf, np.inf, (AGENT_POS_DIM,), np.float64),
-            "environment_state": spaces.Box(-np.inf, np.inf, (STATE_DIM,), np.float64),
-        }
-        if obs_type == "pixels_state":
+        spaces_dict = {"agent_pos": spaces.Box(-np.inf, np.inf, (agent_pos_dim,), np.float64)}
+        if env_state_dim:
+            spaces_dict["environment_state"] = spaces.Box(-np.inf, np.inf, (env_state_dim,), np.float64)
+        if has_camera(obs_type):
             spaces_dict["pixels"] = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
         self.observation_space = spaces.Dict(spaces_dict)
         self.action_space = spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
 
     def _observation(self, state: np.ndarray) -> dict[str, np.ndarray]:
-        obs = {"agent_pos": state[:AGENT_POS_DIM].astype(np.float64), "environment_state": state.astype(np.float64)}
-        if self.obs_type == "pixels_state":
+        if self.obs_type == AUTHORS_OBS_TYPE:
+            obs = {"agent_pos": state[list(ROBOT_STATE_INDEX)].astype(np.float64)}
+        else:
+            obs = {"agent_pos": state[:AGENT_POS_DIM].astype(np.float64),
+                   "environment_state": state.astype(np.float64)}
+        if has_camera(self.obs_type):
             obs["pixels"] = self.render()
         return obs
 
@@ -133,7 +163,10 @@ class MetaWorldStateEnvConfig(EnvConfig):
     fps: int = 80
     # Steps before an episode is cut off (MetaWorld's own limit is 500).
     episode_length: int = 200
-    # "state": agent_pos + environment_state; "pixels_state": also a corner2 camera image.
+    # "state": agent_pos (hand position + gripper, 4) + environment_state (MetaWorld's 39-d state);
+    # "pixels_state": also a corner2 camera image; "pixels_robot_state": the QueST authors' observation, the camera
+    # (corner2 moved where they put it) + agent_pos of 8 (hand position + gripper of this and the previous frame),
+    # no environment_state.
     obs_type: str = "state"
     image_size: int = 128
     camera_name: str = "corner2"
@@ -141,7 +174,8 @@ class MetaWorldStateEnvConfig(EnvConfig):
     features_map: dict[str, str] = field(default_factory=lambda: dict(FEATURES_MAP))
 
     def __post_init__(self) -> None:
-        self.features = env_policy_features(ACTION_DIM, AGENT_POS_DIM, STATE_DIM, self.obs_type, self.image_size)
+        self.features = env_policy_features(ACTION_DIM, *state_dims(self.obs_type), self.obs_type, self.image_size,
+                                            METAWORLD_OBS_TYPES)
 
     @property
     def tasks(self) -> list[str]:
