@@ -1,5 +1,7 @@
 """The kitchen, ant_multimodal and maze envs through LeRobot's make_env, their goal bookkeeping and metrics, the
-maze expert through lerobot-quest-generate, and a tiny QueST trained and evaluated by lerobot-eval on each env."""
+maze expert through lerobot-quest-generate, and a tiny QueST trained and evaluated by lerobot-eval on each env;
+MetaWorld's `pixels_robot_state` (the QueST authors' observation) in the env, in recorded demonstrations and end
+to end."""
 
 from __future__ import annotations
 
@@ -16,8 +18,9 @@ from lerobot_quest.data.generate import GenerateConfig, generate
 from lerobot_quest.envs.ant import ANT_GOALS, AntMultimodalEnvConfig, ant_features
 from lerobot_quest.envs.kitchen import KitchenEnvConfig, kitchen_features
 from lerobot_quest.envs.maze import MAZE_FPS, MAZE_GOALS, MazeEnvConfig, maze_features
+from lerobot_quest.envs.metaworld import AUTHORS_CORNER2_POS, MetaWorldStateEnvConfig, metaworld_features
 from lerobot_quest.envs.multigoal import GoalProgress, goal_order_entropy, points_within, reach_fractions
-from tests.conftest import TINY_QUEST, load_json, run_cli, train
+from tests.conftest import TINY_QUEST, assert_evaluated, load_json, run_cli, train
 
 
 def single_env(cfg):
@@ -158,6 +161,8 @@ def test_kitchen_tasks_completed_by_setting_joints():
     (KitchenEnvConfig, {"tasks": []}, "env.tasks"),
     (MazeEnvConfig, {"obs_type": "rgb"}, "env.obs_type"),
     (AntMultimodalEnvConfig, {"obs_type": "pixels"}, "env.obs_type"),
+    (MetaWorldStateEnvConfig, {"obs_type": "pixels_agent_pos"}, "env.obs_type"),
+    (MazeEnvConfig, {"obs_type": "pixels_robot_state"}, "env.obs_type"),  # MetaWorld's only
 ])
 def test_bad_env_config_names_the_field(cfg_cls, kwargs, message):
     with pytest.raises(ValueError, match=message):
@@ -223,3 +228,93 @@ def test_tiny_quest_trains_and_lerobot_eval_runs(env_type, maze_dataset, tmp_pat
     assert overall["n_episodes"] == 1 and overall["avg_sum_reward"] in (0.0, 1.0, 2.0, 3.0), overall
     assert overall["pc_success"] == 0.0, overall
     assert list((tmp_path / "eval" / "videos").rglob("*.mp4"))
+
+
+# --- MetaWorld as the QueST authors observe it (obs_type=pixels_robot_state) -------------------------------------
+
+def test_metaworld_authors_observation_is_camera_and_two_frames_of_hand_and_gripper():
+    """agent_pos = hand position + gripper now and one frame earlier (MetaWorld's state[:4] and state[18:22]; at
+    reset both are the current frame, as MetaWorld's reset sets them), no environment_state; the corner2 camera
+    where the authors put it. pixels_state keeps its observation and MetaWorld's own camera position."""
+    cfg = MetaWorldStateEnvConfig(task="reach-v3", obs_type="pixels_robot_state", image_size=32, episode_length=5)
+    assert set(cfg.features) == {"action", "agent_pos", "pixels"} and cfg.features["agent_pos"].shape == (8,)
+    vec, env = single_env(cfg)
+    assert set(env.observation_space.spaces) == {"agent_pos", "pixels"}
+    obs, _ = vec.reset(seed=0)
+    assert set(obs) == {"agent_pos", "pixels"} and obs["pixels"].shape == (1, 32, 32, 3)
+    state = obs["agent_pos"][0]
+    np.testing.assert_array_equal(state[:4], state[4:])
+    np.testing.assert_array_equal(state[:4], env.state[:4])
+    previous = state[:4]
+    for action in ([1.0, 0.0, 0.0, 1.0], [0.0, 1.0, 0.0, -1.0]):  # the hand and the gripper move
+        obs, *_ = vec.step(np.array([action]))
+        state = obs["agent_pos"][0]
+        np.testing.assert_array_equal(state[4:], previous)
+        np.testing.assert_array_equal(state[:4], env.state[:4])
+        assert not np.allclose(state[:4], previous)
+        previous = state[:4]
+    assert env._env.model.camera("corner2").pos.tolist() == list(AUTHORS_CORNER2_POS)
+    vec.close()
+
+    vec, env = single_env(MetaWorldStateEnvConfig(task="reach-v3", obs_type="pixels_state", image_size=32))
+    obs, _ = vec.reset(seed=0)
+    assert obs["agent_pos"].shape == (1, 4) and obs["environment_state"].shape == (1, 39)
+    np.testing.assert_array_equal(obs["environment_state"][0], env.state)
+    assert env._env.model.camera("corner2").pos.tolist() == [1.3, -0.2, 1.1]  # MetaWorld's xml
+    vec.close()
+
+
+@pytest.fixture(scope="module")
+def metaworld_camera_dataset(tmp_path_factory) -> Path:
+    """One noise-free reach-v3 expert episode (reset seed 0) with the authors' observation, 32x32 video."""
+    root = tmp_path_factory.mktemp("data") / "mw_camera"
+    generate(GenerateConfig(tasks=["reach-v3"], episodes_per_task=1, root=root, repo_id="local/mw_camera",
+                            obs_type="pixels_robot_state", image_size=32, noise=0.0, episode_length=150))
+    return root
+
+
+def test_metaworld_camera_dataset_holds_what_the_env_gives(metaworld_camera_dataset):
+    dataset = LeRobotDataset("local/mw_camera", root=metaworld_camera_dataset)
+    cfg = MetaWorldStateEnvConfig(task="reach-v3", obs_type="pixels_robot_state", image_size=32)
+    # Every feature of the env under the name LeRobot maps it to, and no other observation.
+    env_features = {cfg.features_map[key]: tuple(f.shape) for key, f in cfg.features.items()}
+    recorded = {key: tuple(spec["shape"]) for key, spec in dataset.features.items()
+                if key.startswith("observation.") or key == "action"}
+    assert recorded == env_features
+    assert dataset.features["observation.image"]["dtype"] == "video"
+    assert dataset.features["observation.state"]["names"] == metaworld_features("pixels_robot_state", 32)[
+        "observation.state"]["names"] == ["hand_x", "hand_y", "hand_z", "gripper",
+                                          "prev_hand_x", "prev_hand_y", "prev_hand_z", "prev_gripper"]
+    states = np.stack(dataset.hf_dataset.with_format("numpy")[:]["observation.state"])
+    np.testing.assert_array_equal(states[0, :4], states[0, 4:])
+    np.testing.assert_array_equal(states[1:, 4:], states[:-1, :4])
+    # The first frame is the env's first observation (reset seed 0), upright as the env gives it (video-coded:
+    # ~4 grey levels off on average here; flipped or mirrored it is 30-50 off).
+    _, env = single_env(cfg)
+    first, _ = env.reset(seed=0)
+    np.testing.assert_allclose(states[0], first["agent_pos"], rtol=1e-6)
+    frame = (dataset[0]["observation.image"].permute(1, 2, 0).numpy() * 255).astype(np.float32)
+    errors = [np.abs(frame - image).mean() for image in (first["pixels"], first["pixels"][::-1, ::-1],
+                                                          first["pixels"][:, ::-1])]
+    assert errors[0] < 10 < min(errors[1:]), errors
+    env.close()
+
+
+@pytest.mark.slow
+def test_quest_trains_on_the_authors_metaworld_observation_and_lerobot_eval_runs(tmp_path):
+    """lerobot-quest-generate -> lerobot-train -> lerobot-eval --env.obs_type=pixels_robot_state, all unchanged."""
+    data = tmp_path / "mw_cam"
+    run_cli("lerobot-quest-generate", "--env=metaworld", "--tasks=[reach-v3]", "--episodes_per_task=2",
+            "--obs_type=pixels_robot_state", "--image_size=32", "--episode_length=150", f"--root={data}",
+            "--repo_id=local/mw_cam")
+    run = tmp_path / "run"
+    train(data, run, *TINY_QUEST, "--steps=2", "--save_freq=2", "--policy.tokenizer_steps=1")
+    policy_dir = run / "checkpoints" / "last" / "pretrained_model"
+    inputs = load_json(policy_dir / "config.json")["input_features"]
+    assert {key: value["shape"] for key, value in inputs.items()} == {"observation.image": [3, 32, 32],
+                                                                      "observation.state": [8]}
+    run_cli("lerobot-eval", f"--policy.path={policy_dir}", "--env.type=metaworld_state", "--env.task=reach-v3",
+            "--env.obs_type=pixels_robot_state", "--env.image_size=32", "--env.episode_length=10",
+            "--eval.n_episodes=1", "--eval.batch_size=1", "--eval.use_async_envs=false",
+            f"--output_dir={tmp_path / 'eval'}", "--policy.device=cpu")
+    assert_evaluated(load_json(tmp_path / "eval" / "eval_info.json")["overall"], n_episodes=1)
