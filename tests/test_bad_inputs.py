@@ -441,6 +441,19 @@ def test_generate_refuses_an_existing_root_with_a_sentence(tmp_path, monkeypatch
     assert snapshot(root) == before
 
 
+@pytest.mark.parametrize("env, obs_type", [("metaworld", "pixels_agent_pos"), ("maze", "pixels_robot_state")])
+def test_generate_refuses_an_obs_type_its_env_has_not(env, obs_type, tmp_path, monkeypatch):
+    """Named as the flag, with the env's choices, before anything is written (pixels_robot_state is MetaWorld's)."""
+    root = tmp_path / "data"
+    monkeypatch.setattr(sys, "argv", ["lerobot-quest-generate", f"--env={env}", f"--obs_type={obs_type}",
+                                      f"--root={root}"])
+    choices = ("state", "pixels_state", "pixels_robot_state") if env == "metaworld" else ("state", "pixels_state")
+    with pytest.raises(SystemExit, match=re.escape(f"lerobot-quest-generate: --obs_type of --env={env} must be one "
+                                                   f"of {choices}, got {obs_type!r}")):
+        generate_main()
+    assert list(tmp_path.iterdir()) == []
+
+
 # ---- the real CLIs -------------------------------------------------------------------------------------------------
 
 @pytest.mark.slow
