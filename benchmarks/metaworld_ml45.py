@@ -7,6 +7,11 @@ every task with seeded episodes; then each pretrained checkpoint is fine-tuned (
 demonstrations of held-out ML45 test tasks and evaluated on those. LeRobot's `vqbet` needs exactly one camera,
 so it cannot take these state inputs (see `benchmarks/vqbet_comparison.py` for it on pixels).
 
+`--obs-type pixels_robot_state` runs the same protocol from the camera, as the QueST authors observe MetaWorld:
+the corner2 camera (`--image-size`, default 128, theirs) and the hand position + gripper of this and the previous
+frame, no object or goal state, in the demonstrations and in the evaluation env alike. `--shots 0` leaves out
+the few-shot part (multitask only).
+
 Budgets are in epochs of the dataset they train on (the authors count epochs): the two-stage peers spend
 `tokenizer_epochs` on their tokenizer and `prior_epochs` on the prior, the others train for the sum. Every
 `curve_every` epochs a checkpoint is saved, and each one past the tokenizer stage is evaluated: success
@@ -15,13 +20,15 @@ against epochs, one line per peer (is the peer still improving at the end of its
     .venv/bin/python benchmarks/metaworld_ml45.py             # quick mode (default; ~25-35 min on 2 idle cores)
     .venv/bin/python benchmarks/metaworld_ml45.py --medium    # 5 tasks x 50 demos, sized for 2 cores (see MODES)
     .venv/bin/python benchmarks/metaworld_ml45.py --full      # 10 tasks x 100 demos, paper-sized QueST, longer runs
+    .venv/bin/python benchmarks/metaworld_ml45.py --medium --obs-type pixels_robot_state --shots 0   # from the camera
 
-Writes benchmarks/results/<name>.{md,json,png} and <name>_curve.png; <name> is metaworld_ml45[_<mode>] unless
-`--name` says otherwise.
+Writes benchmarks/results/<name>.{md,json,png} and <name>_curve.png; <name> is
+metaworld_ml45[_<mode>][_<obs type>] unless `--name` says otherwise.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import tempfile
@@ -31,7 +38,8 @@ from pathlib import Path
 import harness
 
 from lerobot_quest.data.generate import GenerateConfig, generate
-from lerobot_quest.envs.metaworld import MetaWorldStateEnvConfig
+from lerobot_quest.envs.common import has_camera
+from lerobot_quest.envs.metaworld import METAWORLD_OBS_TYPES, MetaWorldStateEnvConfig
 
 SEED = 0
 EVAL_SEED = 1000
@@ -56,6 +64,8 @@ class Mode:
     ablate_decoder_finetune: bool = False
     episode_length: int = 200  # evaluation steps before an episode counts as failed
     diffusion_args: tuple[str, ...] = field(default_factory=tuple)
+    obs_type: str = "state"  # what the demonstrations record and the evaluation env returns (--obs-type)
+    image_size: int = 128  # camera size of the pixels_* obs types (the authors': 128)
 
 
 QUICK_TASKS = ("button-press-v3", "reach-v3", "door-open-v3", "drawer-close-v3", "plate-slide-v3")
@@ -89,10 +99,16 @@ PEERS = ("quest", "quest_vqbet", "diffusion")
 ABLATIONS = tuple(harness.VARIANTS)  # run only when asked for with --peers
 
 
-def record(tasks: tuple[str, ...], episodes: int, root: Path, seed: int) -> Path:
-    """Scripted demonstrations; the same recording in a kept `--work-dir` is reused."""
+# LeRobot's diffusion from a camera: no ImageNet weights offline, so a ResNet-18 from scratch with GroupNorm.
+DIFFUSION_CAMERA_ARGS = ("--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true")
+
+
+def record(tasks: tuple[str, ...], episodes: int, root: Path, seed: int, mode: Mode) -> Path:
+    """Scripted demonstrations with the mode's observation; the same recording in a kept `--work-dir` is reused."""
     marker = root.parent / f"{root.name}.recorded.json"
     settings = {"tasks": list(tasks), "episodes_per_task": episodes, "seed": seed}
+    if mode.obs_type != "state":  # (state recordings keep the settings they were marked with before)
+        settings.update(obs_type=mode.obs_type, image_size=mode.image_size)
     if root.is_dir() and marker.is_file() and json.loads(marker.read_text()) == settings:
         return root
     generate(GenerateConfig(**settings, root=root, repo_id=f"local/{root.name}", overwrite=True))
@@ -102,7 +118,8 @@ def record(tasks: tuple[str, ...], episodes: int, root: Path, seed: int) -> Path
 
 def evaluate(checkpoint: Path, tasks: tuple[str, ...], mode: Mode, replan: int | None = None) -> dict[str, float]:
     """Success per task; `replan`: a QueST checkpoint replans after chunk_size / replan actions."""
-    env = MetaWorldStateEnvConfig(task=",".join(tasks), episode_length=mode.episode_length)
+    env = MetaWorldStateEnvConfig(task=",".join(tasks), episode_length=mode.episode_length, obs_type=mode.obs_type,
+                                  image_size=mode.image_size)
     overrides = None
     if replan is not None:
         chunk = json.loads((checkpoint / "config.json").read_text())["tokenizer"]["chunk_size"]
@@ -118,18 +135,32 @@ def mean(values) -> float:
 
 
 def budget(mode: Mode, spe: int, shot_spe: int) -> str:
-    return (f"two-stage peers {mode.tokenizer_epochs} tokenizer + {mode.prior_epochs} prior epochs "
+    text = (f"two-stage peers {mode.tokenizer_epochs} tokenizer + {mode.prior_epochs} prior epochs "
             f"({mode.tokenizer_epochs * spe} + {mode.prior_epochs * spe} lerobot-train steps at batch "
-            f"{mode.batch_size}), the others {mode.tokenizer_epochs + mode.prior_epochs} epochs; few-shot "
-            f"{mode.finetune_epochs} epochs ({mode.finetune_epochs * shot_spe} steps)")
+            f"{mode.batch_size}), the others {mode.tokenizer_epochs + mode.prior_epochs} epochs")
+    if mode.shots:
+        text += f"; few-shot {mode.finetune_epochs} epochs ({mode.finetune_epochs * shot_spe} steps)"
+    return text
+
+
+def inputs(mode: Mode) -> str:
+    """The observation of the mode, in words."""
+    if mode.obs_type == "pixels_robot_state":
+        return (f"{mode.image_size}x{mode.image_size} corner2 camera + hand/gripper of this and the previous frame, "
+                f"no object or goal state: the QueST authors' MetaWorld observation")
+    if mode.obs_type == "pixels_state":
+        return f"{mode.image_size}x{mode.image_size} corner2 camera + hand/gripper + the 39-d MetaWorld state"
+    return "state inputs"
 
 
 def markdown(meta: dict, mode: Mode, results: dict) -> str:
-    lines = ["# MetaWorld multitask and few-shot (state inputs)", "", harness.meta_line(meta), "",
+    lines = [f"# MetaWorld multitask{' and few-shot' if mode.shots else ''} ({inputs(mode)})", "",
+             harness.meta_line(meta), "",
              f"Mode `{meta['mode']}`: {len(mode.tasks)} ML45 training tasks x {mode.demos} scripted demonstrations "
-             f"({meta['train_frames']} frames), {meta['budget']}; {mode.episodes} seeded episodes per task; "
-             f"few-shot: {mode.shots} demonstrations of each held-out task, fine-tuned from the multitask "
-             f"checkpoint. LeRobot vqbet: not run (needs exactly one camera).", "",
+             f"({meta['train_frames']} frames), {meta['budget']}; {mode.episodes} seeded episodes per task"
+             + (f"; few-shot: {mode.shots} demonstrations of each held-out task, fine-tuned from the multitask "
+                f"checkpoint" if mode.shots else "") + "."
+             + ("" if has_camera(mode.obs_type) else " LeRobot vqbet: not run (needs exactly one camera)."), "",
              "## Multitask success (%)", ""]
     peers = list(results)
     multitask = columns(results, "multitask")
@@ -144,11 +175,12 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
         lines += ["", "## Multitask success (%) against training epochs", ""]
         rows = [[e, *(results[p]["curve"].get(e) for p in peers)] for e in epochs]
         lines += harness.md_table(["epochs", *peers], rows)
-    lines += ["", f"## {mode.shots}-shot success on held-out tasks (%)", ""]
-    fewshot = columns(results, "fewshot")
-    rows = [[task, *(c[task] for c in fewshot.values())] for task in mode.held_out]
-    rows.append(["**overall**", *(mean(c.values()) for c in fewshot.values())])
-    lines += harness.md_table(["task", *fewshot], rows)
+    if mode.shots:
+        lines += ["", f"## {mode.shots}-shot success on held-out tasks (%)", ""]
+        fewshot = columns(results, "fewshot")
+        rows = [[task, *(c[task] for c in fewshot.values())] for task in mode.held_out]
+        rows.append(["**overall**", *(mean(c.values()) for c in fewshot.values())])
+        lines += harness.md_table(["task", *fewshot], rows)
     lines += ["", "## Targets", ""]
     lines += harness.md_table(["target", "measured", "met"], targets(results))
     lines += ["", f"Paper (QueST, ML45, 45 tasks x 100 demos, GPU): multitask {PAPER['multitask']} %, "
@@ -172,7 +204,7 @@ def targets(results: dict) -> list[list[object]]:
 
     rows = []
     lerobot_peers = [p for p in results if not p.startswith("quest")]
-    for setting in ("multitask", "fewshot"):
+    for setting in ("multitask", "fewshot")[:2 if any(r["fewshot"] for r in results.values()) else 1]:
         best_peer = max((mean(results[p][setting].values()) for p in lerobot_peers), default=None)
         for ours in ("quest", "quest_vqbet"):
             if ours not in results:
@@ -188,6 +220,8 @@ def targets(results: dict) -> list[list[object]]:
         if "reach-v3" in quest["multitask"]:
             rows.append(row(f"quest reach-v3 >= {TARGETS['reach']:.0f} %", quest["multitask"]["reach-v3"],
                             TARGETS["reach"]))
+        if not quest["fewshot"]:
+            return rows
         fewshot = mean(quest["fewshot"].values())
         rows.append(row(f"quest few-shot >= {TARGETS['fewshot']:.0f} %", fewshot, TARGETS["fewshot"]))
         if "quest_vqbet" in results:
@@ -202,9 +236,10 @@ def plot(mode: Mode, results: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(13, 4.5), gridspec_kw={"width_ratios": [len(mode.tasks) + 1,
-                                                                                     len(mode.held_out) + 1]})
-    for ax, setting, tasks in ((axes[0], "multitask", mode.tasks), (axes[1], "fewshot", mode.held_out)):
+    settings = (("multitask", mode.tasks), ("fewshot", mode.held_out))[:2 if mode.shots else 1]
+    fig, axes = plt.subplots(1, len(settings), figsize=(13 if mode.shots else 7, 4.5), squeeze=False,
+                             gridspec_kw={"width_ratios": [len(tasks) + 1 for _, tasks in settings]})
+    for ax, (setting, tasks) in zip(axes[0], settings):
         labels = [*tasks, "overall"]
         width = 0.8 / len(results)
         for i, (peer, result) in enumerate(results.items()):
@@ -274,6 +309,8 @@ def run_peer(peer: str, mode: Mode, train_data: Path, shot_data: Path, work: Pat
         result["variants"]["multitask"]["replan_half"] = evaluate(trained.checkpoint, mode.tasks, mode,
                                                                   REPLAN_ABLATION)
     runs = {"fewshot": True, **({"no_decoder_l1": False} if mode.ablate_decoder_finetune and quest else {})}
+    if not mode.shots:
+        result["fewshot"], runs = {}, {}
     for key, decoder_finetune in runs.items():
         print(f"... {peer}: {mode.shots}-shot fine-tuning ({key})", flush=True)
         tuned = harness.train(finetune_args(peer, trained.checkpoint, decoder_finetune), shot_data,
@@ -297,17 +334,25 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="+", help="training tasks (overrides the mode's)")
     parser.add_argument("--held-out", nargs="+", help="few-shot tasks (overrides the mode's)")
     parser.add_argument("--work-dir", type=Path, help="keep datasets and checkpoints here (default: a temp dir)")
-    parser.add_argument("--name", help="results file name (default: metaworld_ml45[_<mode>])")
+    parser.add_argument("--obs-type", choices=METAWORLD_OBS_TYPES, default="state",
+                        help="observation of the demonstrations and the evaluation env (pixels_robot_state: the "
+                             "QueST authors', camera + hand/gripper of two frames)")
+    parser.add_argument("--name", help="results file name (default: metaworld_ml45[_<mode>][_<obs type>])")
     args = parser.parse_args()
     mode = harness.resolve_mode(args, MODES, tasks=args.tasks and tuple(args.tasks),
                                 held_out=args.held_out and tuple(args.held_out))
-    name = args.name or ("metaworld_ml45" if args.mode == "quick" else f"metaworld_ml45_{args.mode}")
+    if has_camera(args.obs_type):
+        mode = dataclasses.replace(mode, obs_type=args.obs_type,
+                                   diffusion_args=(*mode.diffusion_args, *DIFFUSION_CAMERA_ARGS))
+    name = args.name or "_".join(["metaworld_ml45", *([args.mode] if args.mode != "quick" else []),
+                                  *([args.obs_type] if args.obs_type != "state" else [])])
     work = args.work_dir or Path(tempfile.mkdtemp(prefix="bench_metaworld_"))
     work.mkdir(parents=True, exist_ok=True)
     try:
-        train_data = record(mode.tasks, mode.demos, work / "mw_train", SEED)
-        shot_data = record(mode.held_out, mode.shots, work / "mw_shots", SEED + 1)
-        spe, shot_spe = (harness.steps_per_epoch(d, mode.batch_size) for d in (train_data, shot_data))
+        train_data = record(mode.tasks, mode.demos, work / "mw_train", SEED, mode)
+        shot_data = record(mode.held_out, mode.shots, work / "mw_shots", SEED + 1, mode) if mode.shots else None
+        spe = harness.steps_per_epoch(train_data, mode.batch_size)
+        shot_spe = harness.steps_per_epoch(shot_data, mode.batch_size) if shot_data else 0
         meta = harness.machine_info(mode=args.mode, seed=SEED, eval_seed=EVAL_SEED, peers=args.peers,
                                     train_frames=harness.dataset_frames(train_data),
                                     budget=budget(mode, spe, shot_spe), **vars(mode))
