@@ -26,6 +26,8 @@ from pathlib import Path
 
 import torch
 
+from lerobot_quest.envs.common import success_per_task  # noqa: F401  (the benchmarks' per-task success rates)
+
 RESULTS_DIR = Path(__file__).parent / "results"
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 BIN = Path(sys.executable).parent
@@ -203,15 +205,6 @@ def evaluate(policy_dir: Path, env_cfg, n_episodes: int, batch_size: int, seed: 
                                **processors)
     finally:
         close_envs(envs)
-
-
-def success_per_task(info: dict, task_names: list[str]) -> dict[str, float]:
-    """Success rate (%) per task from `eval_policy_all`'s per-task results, tasks in config order."""
-    rates = {}
-    for entry in info["per_task"]:
-        successes = entry["metrics"]["successes"]
-        rates[task_names[entry["task_id"]]] = 100.0 * sum(successes) / len(successes)
-    return rates
 
 
 # select_action calls before the reset that starts the timing: one replanning call and one queued call.

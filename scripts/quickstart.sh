@@ -30,12 +30,4 @@ lerobot-eval --policy.path="$OUT/train/checkpoints/last/pretrained_model" --poli
   --env="include configs/env/metaworld_state.yaml" --env.task="$TASKS" \
   --eval.n_episodes="$EVAL_EPISODES" --eval.batch_size="$EVAL_EPISODES" --eval.use_async_envs=false --eval.recording=true \
   --output_dir="$OUT/eval"
-python - "$OUT/eval/eval_info.json" <<'PY'
-import json, sys
-info = json.load(open(sys.argv[1]))
-print("\nQueST on MetaWorld (state), success rate per task:")
-for task in info["per_task"]:
-    successes = task["metrics"]["successes"]
-    print(f"  task {task['task_id']}: {100 * sum(successes) / len(successes):5.1f} % of {len(successes)} episodes")
-print(f"  overall: {info['overall']['pc_success']:.1f} %")
-PY
+python scripts/eval_summary.py "$OUT/eval/eval_info.json" "$TASKS"

@@ -6,6 +6,7 @@ import os
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -14,6 +15,7 @@ from safetensors.torch import load_file
 from tests.conftest import TINY_QUEST, assert_evaluated, eval_on_metaworld, load_json, run_cli, train
 
 pytestmark = pytest.mark.slow
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
 
 def test_plugin_is_discovered_in_a_fresh_process():
@@ -37,6 +39,10 @@ def test_train_both_stages_then_eval(trained_quest, tmp_path):
     assert (final / "tokenizer" / "model.safetensors").is_file()
 
     assert_evaluated(eval_on_metaworld(final, tmp_path / "eval"), n_episodes=2)
+    # The quickstart's summary of that evaluation names the task (LeRobot's eval_info.json numbers it).
+    summary = subprocess.run([sys.executable, str(SCRIPTS / "eval_summary.py"), str(tmp_path / "eval/eval_info.json"),
+                              "reach-v3"], check=True, capture_output=True, text=True).stdout
+    assert "  reach-v3: " in summary and "% of 2 episodes" in summary and "task 0" not in summary, summary
 
 
 def test_stage_switch_shows_in_logs(trained_quest):

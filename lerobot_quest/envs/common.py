@@ -65,3 +65,14 @@ def import_gymnasium_robotics(env_type: str) -> ModuleType:
         raise ImportError(f"env.type={env_type} needs gymnasium-robotics: "
                           "pip install 'lerobot_policy_quest[kitchen]'") from err
     return gymnasium_robotics
+
+
+def success_per_task(info: dict, task_names: list[str]) -> dict[str, float]:
+    """Success rate (%) per task from lerobot-eval's `eval_info.json` (`eval_policy_all`'s "per_task"), named:
+    LeRobot reports a task by its index in the env config's task list (`task_names`), the order the envs'
+    `create_envs` builds them in."""
+    rates = {}
+    for entry in info["per_task"]:
+        successes = entry["metrics"]["successes"]
+        rates[task_names[entry["task_id"]]] = 100.0 * sum(successes) / len(successes)
+    return rates
