@@ -90,6 +90,21 @@ def test_plot_command_writes_pngs(trained_tokenizer, metaworld_dataset, tmp_path
         assert data.startswith(PNG_MAGIC) and len(data) > 5000, name
 
 
+def test_plots_name_the_action_dimensions_and_tasks(trained_tokenizer, metaworld_dataset, tmp_path):
+    """reconstructions.png titles the dataset's action names, tsne.png's legend its task strings."""
+    from lerobot.configs.default import DatasetConfig
+
+    from lerobot_quest.tokenizers.inspection import PlotTokenizerConfig, tokenizer_figures
+
+    cfg = PlotTokenizerConfig(tokenizer_path=str(trained_tokenizer / "tokenizer"), max_tsne_chunks=40,
+                              dataset=DatasetConfig(repo_id="local/mw", root=str(metaworld_dataset)))
+    figures = tokenizer_figures(cfg)
+    titles = [ax.get_title() for ax in figures["reconstructions"].axes[:4]]
+    assert titles == ["dx", "dy", "dz", "grip"]
+    legend = figures["tsne"].axes[0].get_legend()
+    assert [text.get_text() for text in legend.get_texts()] == ["Press a button", "Reach a goal position"]
+
+
 def test_policy_reuses_cli_tokenizer_frozen(trained_tokenizer, metaworld_dataset, tmp_path):
     tokenizer_dir = trained_tokenizer / "tokenizer"
     train(metaworld_dataset, tmp_path / "run", *TINY_QUEST, f"--policy.tokenizer_path={tokenizer_dir}",
