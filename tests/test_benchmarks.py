@@ -46,6 +46,19 @@ def test_metaworld_benchmark_smoke(tmp_path):
 
 
 @pytest.mark.slow
+def test_metaworld_benchmark_from_the_camera_smoke(tmp_path):
+    """--obs-type pixels_robot_state records and evaluates the authors' observation; --shots 0: multitask only."""
+    data = _run("metaworld_ml45.py", tmp_path, "--obs-type", "pixels_robot_state", "--image-size", "32",
+                "--shots", "0", "--peers", "quest", "--tasks", "reach-v3", "--demos", "1", "--tokenizer-epochs", "1",
+                "--prior-epochs", "1", "--batch-size", "64", "--episodes", "1", "--episode-length", "5",
+                "--name", "metaworld_ml45")
+    assert data["meta"]["obs_type"] == "pixels_robot_state" and data["meta"]["image_size"] == 32
+    results = data["results"]["quest"]
+    assert set(results["multitask"]) == {"reach-v3"} and results["fewshot"] == {}
+    assert "camera + hand/gripper of this and the previous frame" in (tmp_path / "metaworld_ml45.md").read_text()
+
+
+@pytest.mark.slow
 def test_tokenizer_benchmark_smoke(tmp_path):
     rows = _run("tokenizer_quality.py", tmp_path, "--tasks", "reach-v3", "--demos", "2", "--steps", "2")["rows"]
     assert len(rows) == 6 and all(0 < row["codebook_usage"] <= 1 for row in rows.values())
