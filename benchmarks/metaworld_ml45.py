@@ -45,6 +45,8 @@ SEED = 0
 EVAL_SEED = 1000
 PAPER = {"multitask": 91.7, "fewshot": 72.0}  # QueST on ML45 (paper Fig. 3), for reference
 TARGETS = {"multitask": 90.0, "reach": 80.0, "fewshot": 70.0, "margin": 10.0}
+# issue 19: quest multitask from the authors' camera observation (5 tasks, no object state).
+CAMERA_MULTITASK_TARGET = 85.0
 
 
 @dataclass(frozen=True)
@@ -182,7 +184,7 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
         rows.append(["**overall**", *(mean(c.values()) for c in fewshot.values())])
         lines += harness.md_table(["task", *fewshot], rows)
     lines += ["", "## Targets", ""]
-    lines += harness.md_table(["target", "measured", "met"], targets(results))
+    lines += harness.md_table(["target", "measured", "met"], targets(results, mode))
     lines += ["", f"Paper (QueST, ML45, 45 tasks x 100 demos, GPU): multitask {PAPER['multitask']} %, "
               f"5-shot {PAPER['fewshot']} %.", ""]
     return "\n".join(lines)
@@ -198,7 +200,7 @@ def columns(results: dict, setting: str) -> dict[str, dict[str, float]]:
     return out
 
 
-def targets(results: dict) -> list[list[object]]:
+def targets(results: dict, mode: Mode) -> list[list[object]]:
     def row(name: str, value: float, goal: float, shown: str | None = None) -> list[object]:
         return [name, shown or f"{value:.1f}", "yes" if value >= goal else "**no**"]
 
@@ -215,8 +217,8 @@ def targets(results: dict) -> list[list[object]]:
                                 best_peer + TARGETS["margin"], f"{value:.1f} vs {best_peer:.1f}"))
     if "quest" in results:
         quest = results["quest"]
-        rows.append(row(f"quest multitask >= {TARGETS['multitask']:.0f} %", mean(quest["multitask"].values()),
-                        TARGETS["multitask"]))
+        goal = CAMERA_MULTITASK_TARGET if has_camera(mode.obs_type) else TARGETS["multitask"]
+        rows.append(row(f"quest multitask >= {goal:.0f} %", mean(quest["multitask"].values()), goal))
         if "reach-v3" in quest["multitask"]:
             rows.append(row(f"quest reach-v3 >= {TARGETS['reach']:.0f} %", quest["multitask"]["reach-v3"],
                             TARGETS["reach"]))

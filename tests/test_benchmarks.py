@@ -55,7 +55,8 @@ def test_metaworld_benchmark_from_the_camera_smoke(tmp_path):
     assert data["meta"]["obs_type"] == "pixels_robot_state" and data["meta"]["image_size"] == 32
     results = data["results"]["quest"]
     assert set(results["multitask"]) == {"reach-v3"} and results["fewshot"] == {}
-    assert "camera + hand/gripper of this and the previous frame" in (tmp_path / "metaworld_ml45.md").read_text()
+    report = (tmp_path / "metaworld_ml45.md").read_text()
+    assert "camera + hand/gripper of this and the previous frame" in report and "quest multitask >= 85 %" in report
 
 
 @pytest.mark.slow

@@ -3,6 +3,7 @@
     lerobot-quest-generate --env=metaworld --tasks='[button-press-v3]' --episodes_per_task=50 \
         --root=data/metaworld_button --repo_id=local/metaworld_button
     lerobot-quest-generate --env=maze --episodes_per_task=200 --root=data/maze --repo_id=local/maze
+    lerobot-quest-generate --env=metaworld --obs_type=pixels_robot_state ...   # the QueST authors' camera inputs
 """
 
 from __future__ import annotations
