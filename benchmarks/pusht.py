@@ -44,8 +44,9 @@ PAPER = {"state": 0.78, "image": 0.68}  # VQ-BeT's final coverage on PushT (pape
 # half its default width and depth (at its defaults one update took 12-15 s at batch 64 on the 2 cores).
 LEROBOT_PEER_ARGS = {
     "diffusion": ("--policy.type=diffusion", "--policy.n_obs_steps=2", "--policy.horizon=16",
-                  "--policy.n_action_steps=8", "--policy.drop_n_last_frames=7", "--policy.pretrained_backbone_weights=null",
-                  "--policy.use_group_norm=true", *harness.DIFFUSION_TINY_ARGS),
+                  "--policy.n_action_steps=8", "--policy.drop_n_last_frames=7",
+                  "--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true",
+                  *harness.DIFFUSION_TINY_ARGS),
     "act": ("--policy.type=act", "--policy.chunk_size=16", "--policy.n_action_steps=8",
             "--policy.pretrained_backbone_weights=null", "--policy.dim_model=256", "--policy.dim_feedforward=1600",
             "--policy.n_encoder_layers=2", "--policy.n_vae_encoder_layers=2"),

@@ -148,8 +148,9 @@ def test_episodes_replay_to_success_and_frames_are_the_env_s(pusht_datasets):
 
 
 @pytest.mark.parametrize("overrides, message", [
-    ({"obs_type": "state"}, r"--obs_type must be one of \('pixels_agent_pos', 'environment_state_agent_pos'\)"),
-    ({"obs_type": "pixels"}, "--obs_type must be one of"),
+    ({"obs_type": "state"},
+     r"--obs_type of --env=pusht must be one of \('pixels_agent_pos', 'environment_state_agent_pos'\)"),
+    ({"obs_type": "pixels"}, "--obs_type of --env=pusht must be one of"),
     ({"noise": 1.5}, "--noise for pusht is the fraction of perturbation steps"),
 ])
 def test_bad_generator_input_names_the_flag(overrides, message, tmp_path):

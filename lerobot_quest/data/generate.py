@@ -3,6 +3,7 @@
     lerobot-quest-generate --env=metaworld --tasks='[button-press-v3]' --episodes_per_task=50 \
         --root=data/metaworld_button --repo_id=local/metaworld_button
     lerobot-quest-generate --env=maze --episodes_per_task=200 --root=data/maze --repo_id=local/maze
+    lerobot-quest-generate --env=metaworld --obs_type=pixels_robot_state ...   # the QueST authors' camera inputs
     lerobot-quest-generate --env=pusht --episodes_per_task=200 --root=data/pusht --repo_id=local/pusht
 """
 
@@ -19,11 +20,13 @@ from lerobot_quest.data.maze import maze_episodes
 from lerobot_quest.data.metaworld import metaworld_episodes
 from lerobot_quest.data.pusht import ExpertReport, pusht_episodes
 from lerobot_quest.data.writer import write_dataset
+from lerobot_quest.envs.common import OBS_TYPES, check_obs_type
 from lerobot_quest.envs.maze import MAZE_FPS, maze_features
-from lerobot_quest.envs.metaworld import metaworld_features
-from lerobot_quest.envs.pusht import PUSHT_FPS, check_pusht_obs_type, pusht_features
+from lerobot_quest.envs.metaworld import METAWORLD_OBS_TYPES, metaworld_features
+from lerobot_quest.envs.pusht import PUSHT_FPS, PUSHT_OBS_TYPES, pusht_features
 
-ENVS = ("metaworld", "maze", "pusht")
+# The simulators with an expert, and the observation types each records.
+ENVS = {"metaworld": METAWORLD_OBS_TYPES, "maze": OBS_TYPES, "pusht": PUSHT_OBS_TYPES}
 # What --obs_type, --noise and --episode_length mean when not given, per env.
 ENV_DEFAULTS = {"metaworld": ("state", 0.1, 200), "maze": ("state", 0.1, 200), "pusht": ("pixels_agent_pos", 0.05, 300)}
 
@@ -48,12 +51,14 @@ class GenerateConfig:
     # Steps before an attempt is abandoned (default 200; pusht 300, LeRobot's pusht episode length).
     episode_length: int | None = None
     # metaworld, maze: "state" (default) or "pixels_state" (adds an image_size^2 camera: MetaWorld's corner2, the
-    # maze's top-down view). pusht: LeRobot's "pixels_agent_pos" (default: the 96x96 camera + agent position, as
+    # maze's top-down view); MetaWorld also "pixels_robot_state", the QueST authors' observation: the camera and
+    # the hand position + gripper of this and the previous frame (8), no object or goal state (env.obs_type of
+    # metaworld_state). pusht: LeRobot's "pixels_agent_pos" (default: the 96x96 camera + agent position, as
     # lerobot/pusht) or "environment_state_agent_pos" (the T's 16 keypoints + agent position).
     obs_type: str | None = None
     # metaworld, maze: the camera's size (PushT's is the env's 96x96).
     image_size: int = 128
-    # pixels_state: store the camera as video (decoded frame by frame in training) rather than PNG in the rows.
+    # pixels_*: store the camera as video (decoded frame by frame in training) rather than PNG in the rows.
     video: bool = True
     overwrite: bool = False
 
@@ -61,17 +66,16 @@ class GenerateConfig:
 def generate(cfg: GenerateConfig, report: ExpertReport | None = None):
     """Write the dataset and return it; `report` (PushT) is filled with the expert's success over all attempts."""
     if cfg.env not in ENVS:
-        raise ValueError(f"--env must be one of {ENVS}, got {cfg.env!r}")
+        raise ValueError(f"--env must be one of {tuple(ENVS)}, got {cfg.env!r}")
+    default_obs_type, default_noise, default_length = ENV_DEFAULTS[cfg.env]
+    obs_type = check_obs_type(cfg.obs_type or default_obs_type, ENVS[cfg.env], f"--obs_type of --env={cfg.env}")
     if cfg.episodes_per_task < 1:
         raise ValueError(f"--episodes_per_task must be >= 1, got {cfg.episodes_per_task}")
-    default_obs_type, default_noise, default_length = ENV_DEFAULTS[cfg.env]
-    obs_type = cfg.obs_type or default_obs_type
     noise = default_noise if cfg.noise is None else cfg.noise
     episode_length = cfg.episode_length or default_length
     if cfg.env == "pusht":
         report = report if report is not None else ExpertReport()
-        episodes = pusht_episodes(cfg.episodes_per_task, cfg.seed, noise, episode_length,
-                                  check_pusht_obs_type(obs_type), report)
+        episodes = pusht_episodes(cfg.episodes_per_task, cfg.seed, noise, episode_length, obs_type, report)
         fps, features, robot_type = PUSHT_FPS, pusht_features(obs_type, rewards=True), "2d pointer"
     elif cfg.env == "maze":
         episodes = maze_episodes(cfg.episodes_per_task, cfg.seed, noise, episode_length, obs_type, cfg.image_size)

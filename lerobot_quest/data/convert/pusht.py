@@ -21,7 +21,8 @@ from tqdm import tqdm
 from lerobot_quest.data.convert.inputs import (ConvertConfig, ConvertInputError, check_finite, check_length,
                                                check_shape, optional_import, read_array)
 from lerobot_quest.data.writer import Frame, episode_frames, write_dataset
-from lerobot_quest.envs.pusht import PUSHT_FPS, PUSHT_TASK, check_pusht_obs_type, pusht_features
+from lerobot_quest.envs.common import check_obs_type
+from lerobot_quest.envs.pusht import PUSHT_FPS, PUSHT_OBS_TYPES, PUSHT_TASK, pusht_features
 
 
 @dataclass
@@ -70,7 +71,7 @@ def _array(store, key: str, source: Path):
 
 def scan_pusht(cfg: PushTConvertConfig) -> tuple[dict, np.ndarray]:
     """Check keys, shapes and episode boundaries; returns the arrays to read and the episode ends."""
-    check_pusht_obs_type(cfg.obs_type)
+    check_obs_type(cfg.obs_type, PUSHT_OBS_TYPES, "--obs_type")
     source = Path(cfg.input)
     store = _open_store(source)
     arrays = {"state": _array(store, "data/state", source), "action": _array(store, "data/action", source)}
