@@ -13,8 +13,8 @@ and sits it out) and "image" (`pixels_agent_pos`: 96x96 camera + agent position)
 `tokenizer_epochs` on their tokenizer and the rest on the prior; the others train for all of them. A peer too slow
 for the budget on 2 cores gets `max_epochs[peer]` (its epochs are printed beside its numbers).
 
-    .venv/bin/python benchmarks/pusht.py                     # quick: 100 demos, 2 + 8 epochs (see MODES)
-    .venv/bin/python benchmarks/pusht.py --medium --work-dir=/tmp/bench_pusht   # ~3 h in the background
+    .venv/bin/python benchmarks/pusht.py                     # quick: 100 demos, 2 + 8 epochs, both settings
+    .venv/bin/python benchmarks/pusht.py --medium --work-dir=/tmp/bench_pusht   # state, ~3 h in the background
     .venv/bin/python benchmarks/pusht.py --settings state --peers quest quest_vqbet   # a part of a run
 
 A kept `--work-dir` reuses finished recordings, runs and evaluations, so a run can be split over processes or
@@ -67,14 +67,20 @@ class Mode:
     eval_batch: int = 10
     # Epochs a slow peer gets instead of the full budget, per setting: {"image": {"vqbet": 6}}.
     max_epochs: dict[str, dict[str, int]] = field(default_factory=dict)
+    settings: tuple[str, ...] = ("state", "image")  # what runs unless --settings says otherwise
+    # lerobot-train's data loader workers: LeRobot's per-sample queries of the action window cost more than a
+    # CPU-sized update, and one worker overlaps them with it.
+    num_workers: int = 0
 
 
 MODES = {
     "quick": Mode(demos=100, noise=0.05, tokenizer_epochs=2, prior_epochs=8, batch_size=64, episodes=50,
                   curve_every=5),
-    # Sized for about 3 hours of 2 cores for both settings (the image peers capped where they are slow).
-    "medium": Mode(demos=200, noise=0.05, tokenizer_epochs=5, prior_epochs=20, batch_size=64, episodes=50,
-                   curve_every=5, max_epochs={"image": {"vqbet": 10, "diffusion": 10, "act": 10}}),
+    # The largest budget the 2 cores fit in about 3 hours: the four state peers at 5 + 30 epochs (quick's 10 epochs
+    # leave every peer far from solving PushT). Image PushT costs 5-10x more per epoch on a CPU: `--settings image`
+    # runs it at the same epochs (many hours), `--max-image-epochs N` caps LeRobot's slower image peers.
+    "medium": Mode(demos=100, noise=0.05, tokenizer_epochs=5, prior_epochs=30, batch_size=64, episodes=50,
+                   curve_every=5, settings=("state",), num_workers=1),
 }
 
 
@@ -123,7 +129,7 @@ def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: i
     print(f"... {setting} {peer}: {epochs} epochs, {total} steps", flush=True)
     out = work / f"{setting}_{peer}"
     trained = harness.train(peer_args(peer, setting, tokenizer_steps), data, out, total, mode.batch_size, SEED,
-                            save_freq=mode.curve_every * spe or None)
+                            save_freq=mode.curve_every * spe or None, num_workers=mode.num_workers)
     curve, last = {}, {}
     for step, checkpoint in harness.checkpoints(out).items():
         epoch = round(step / spe, 2)
@@ -225,19 +231,22 @@ def plot(results: dict, path: Path, key: str = "metrics") -> None:
 
 def main() -> None:
     parser = harness.mode_parser(__doc__, MODES)
-    parser.add_argument("--settings", nargs="+", choices=list(SETTINGS), default=list(SETTINGS))
+    parser.add_argument("--settings", nargs="+", choices=list(SETTINGS), help="default: the mode's")
+    parser.add_argument("--max-image-epochs", type=int, help="cap LeRobot's image peers (vqbet, diffusion, act)")
     parser.add_argument("--peers", nargs="+", choices=sorted({p for ps in PEERS.values() for p in ps}),
                         help="default: every peer of each setting")
     parser.add_argument("--work-dir", type=Path, help="keep datasets, runs and evaluations here (default: temp dir)")
     parser.add_argument("--name", help="results file name (default: pusht[_<mode>])")
     args = parser.parse_args()
-    mode = harness.resolve_mode(args, MODES)
+    caps = {"image": {p: args.max_image_epochs for p in ("vqbet", "diffusion", "act")}} if args.max_image_epochs \
+        else None
+    mode = harness.resolve_mode(args, MODES, settings=args.settings and tuple(args.settings), max_epochs=caps)
     name = args.name or ("pusht" if args.mode == "quick" else f"pusht_{args.mode}")
     work = args.work_dir or Path(tempfile.mkdtemp(prefix="bench_pusht_"))
     work.mkdir(parents=True, exist_ok=True)
     try:
         results = {}
-        for setting in args.settings:
+        for setting in mode.settings:
             data, expert = harness.record({"env": "pusht", "obs_type": SETTINGS[setting],
                                            "episodes_per_task": mode.demos, "seed": SEED, "noise": mode.noise},
                                           work / f"pusht_{setting}")
