@@ -117,13 +117,17 @@ def test_replanning_predicts_only_the_codes_the_executed_actions_need(tokenizer,
 
 @pytest.mark.parametrize("position_embedding", ["learned", "sinusoidal"])
 def test_kv_cached_sampling_matches_full_recomputation(position_embedding):
+    """The cached loop's logits at every code are the teacher-forced ones of the codes it drew (top-5 draws, so
+    the codes are not all argmaxes); positions are made large so that any position off by one shows."""
     policy = tiny_policy(STATE, prior_position_embedding=position_embedding).eval()
-    context = policy._context(observation(STATE, time_axis=True))
+    if position_embedding == "learned":
+        with torch.no_grad():
+            policy.prior.position.normal_()
+    context = policy._context(observation(STATE, batch=8, time_axis=True))
     torch.manual_seed(3)
-    codes = policy.prior.sample(context, top_k=1, temperature=1.0)
-    for i in range(codes.shape[1]):  # greedy: each code is the argmax of the teacher-forced logits
-        logits = policy.prior(context, codes)
-        assert torch.equal(logits[:, i].argmax(-1), codes[:, i])
+    codes, logits = policy.prior.sample(context, top_k=5, temperature=1.0, return_logits=True)
+    assert codes.shape == (8, policy.prior.n_codes) and len(codes.unique()) > 1
+    torch.testing.assert_close(logits, policy.prior(context, codes), rtol=0, atol=1e-5)
 
 
 def test_authors_optimiser_groups_exempt_biases_norms_and_embeddings_from_weight_decay():
@@ -136,7 +140,8 @@ def test_authors_optimiser_groups_exempt_biases_norms_and_embeddings_from_weight
     decayed = {names[id(p)] for p in decay["params"]}
     assert "prior.head.weight" in decayed and not decayed & exempt
     assert len(decayed) + len(exempt) == len(names)
-    assert list(tiny_policy(STATE).get_optim_params())  # default: one group, everything decays
+    default = tiny_policy(STATE)  # default: one group, everything decays at the configured rate
+    assert [id(p) for p in default.get_optim_params()] == [id(p) for p in default.parameters()]
 
 
 def test_save_load_gives_identical_actions_for_identical_seeds(tmp_path):

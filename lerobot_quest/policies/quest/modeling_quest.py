@@ -50,24 +50,29 @@ class SkillPrior(nn.Module):
         return self.head(h[:, self.context_len:])
 
     @torch.no_grad()
-    def sample(self, context: Tensor, top_k: int, temperature: float, n_codes: int | None = None) -> Tensor:
+    def sample(self, context: Tensor, top_k: int, temperature: float, n_codes: int | None = None,
+               return_logits: bool = False) -> Tensor | tuple[Tensor, Tensor]:
         """The first `n_codes` (all by default) codes (B, n_codes); later codes never influence earlier ones, so
-        a shorter sample is exactly the prefix of a full one drawn with the same random state."""
+        a shorter sample is exactly the prefix of a full one drawn with the same random state. With
+        `return_logits`, also the cached loop's logits (B, n_codes, codebook_size) before the temperature, so
+        tests can hold them against the teacher-forced `forward`."""
         n_codes = self.n_codes if n_codes is None else n_codes
         x = torch.cat([context, self._start(context.shape[0])], dim=1)
         caches = KVCaches.empty(len(self.transformer.blocks), x.shape[1] + n_codes - 1)
         h = self.transformer(x + self.position[:, : x.shape[1]], caches=caches)[:, -1]
-        codes = []
+        codes, all_logits = [], []
         for i in range(n_codes):
-            logits = self.head(h) / temperature
-            values, indices = logits.topk(min(top_k, self.codebook_size), dim=-1)
+            logits = self.head(h)
+            all_logits.append(logits)
+            values, indices = (logits / temperature).topk(min(top_k, self.codebook_size), dim=-1)
             choice = torch.multinomial(values.float().softmax(dim=-1), 1)
             codes.append(indices.gather(-1, choice))
             if i + 1 < n_codes:
                 position = self.context_len + 1 + i
                 x = self.code_embedding(codes[-1]) + self.position[:, position: position + 1]
                 h = self.transformer(x, caches=caches)[:, -1]
-        return torch.cat(codes, dim=1)
+        codes = torch.cat(codes, dim=1)
+        return (codes, torch.stack(all_logits, dim=1)) if return_logits else codes
 
 
 class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
