@@ -154,8 +154,9 @@ def test_decode_refuses_float_codes():
 
 # ---- tokenizers: loading ---------------------------------------------------------------------------------------
 
-def test_missing_folder_is_no_such_folder():
-    with pytest.raises(FileNotFoundError, match="no such tokenizer folder: /no/such/dir"):
+def test_missing_folder_is_no_such_folder_and_never_looked_up_on_the_hub():
+    # The whole message: the Hub fallback's would go on with "could not be fetched from the Hugging Face Hub".
+    with pytest.raises(FileNotFoundError, match=r"^no such tokenizer folder: /no/such/dir$"):
         ActionTokenizer.from_pretrained("/no/such/dir")
 
 
