@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -12,6 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 from lerobot.configs.types import FeatureType, PolicyFeature
+from safetensors.torch import load_file
 
 from lerobot_quest.tokenizers import FSQTokenizerConfig, ResidualVQTokenizerConfig
 
@@ -91,6 +93,35 @@ def trained_quest(tmp_path_factory, metaworld_dataset) -> Path:
     proc = train(metaworld_dataset, out, *TINY_QUEST, "--steps=6", "--save_freq=1", "--policy.tokenizer_steps=3")
     (out / "train.log").write_text(proc.stdout + proc.stderr)
     return out
+
+
+def resume_from(run: Path, step: int) -> subprocess.CompletedProcess:
+    """Cut a copied lerobot-train run back to its checkpoint of `step`, as if it had stopped there, and resume it
+    with `lerobot-train --resume=true`."""
+    checkpoints = run / "checkpoints"
+    for step_dir in checkpoints.iterdir():
+        if step_dir.name not in (f"{step:06d}", "last"):
+            shutil.rmtree(step_dir)
+    (checkpoints / "last").unlink()
+    (checkpoints / "last").symlink_to(f"{step:06d}")
+    return run_cli("lerobot-train", "--resume=true", f"--output_dir={run}",
+                   f"--config_path={checkpoints / 'last' / 'pretrained_model' / 'train_config.json'}")
+
+
+def assert_tensors_equal(got: dict[str, torch.Tensor], expected: dict[str, torch.Tensor], what: str) -> None:
+    """The same tensor names, and every tensor bit-identical (`torch.equal`), naming the first ones that differ."""
+    assert got.keys() == expected.keys(), f"{what}: other tensors {sorted(got.keys() ^ expected.keys())[:5]}"
+    differ = [key for key, value in expected.items() if not torch.equal(got[key], value)]
+    assert not differ, f"{what}: {len(differ)} of {len(expected)} tensors differ, first {differ[:5]}"
+
+
+def assert_same_training_state(got: Path, expected: Path, what: str) -> None:
+    """Two lerobot-train checkpoints hold the same policy and optimizer: every parameter and buffer, every
+    optimizer state tensor, the optimizer's param groups and the scheduler state are bit-identical."""
+    for name in ("pretrained_model/model.safetensors", "training_state/optimizer_state.safetensors"):
+        assert_tensors_equal(load_file(got / name), load_file(expected / name), f"{what}, {name}")
+    for name in ("training_state/optimizer_param_groups.json", "training_state/scheduler_state.json"):
+        assert load_json(got / name) == load_json(expected / name), f"{what}, {name}"
 
 
 def assert_seeded_sampling_survives_reloading(policy, loaded, obs: dict) -> None:

@@ -8,10 +8,10 @@ import subprocess
 import sys
 
 import pytest
-import torch
 from safetensors.torch import load_file
 
-from tests.conftest import TINY_QUEST, assert_evaluated, eval_on_metaworld, load_json, run_cli, train
+from tests.conftest import (TINY_QUEST, assert_evaluated, assert_same_training_state, eval_on_metaworld, load_json,
+                            resume_from, train)
 
 pytestmark = pytest.mark.slow
 
@@ -44,24 +44,13 @@ def test_stage_switch_shows_in_logs(trained_quest):
     assert "stage:1.000" in logs and "recon_l1" in logs and "stage:2.000" in logs and "prior_ce" in logs
 
 
-@pytest.mark.parametrize("resume_at", [2, 3])  # mid stage 1, and exactly at the switch (tokenizer_steps=3)
+# Mid stage 1, exactly at the switch (tokenizer_steps=3: the checkpoint of the last tokenizer step) and in stage 2.
+@pytest.mark.parametrize("resume_at", [2, 3, 5], ids=["stage1", "switch", "stage2"])
 def test_resume_matches_an_uninterrupted_run(trained_quest, tmp_path, resume_at):
-    run = tmp_path / "run"
-    shutil.copytree(trained_quest, run, symlinks=True)
-    checkpoints = run / "checkpoints"
-    expected = load_file(checkpoints / "000006" / "pretrained_model" / "model.safetensors")
-    # Cut the run back to the earlier checkpoint, as if it had stopped there, and resume it.
-    for step_dir in checkpoints.iterdir():
-        if step_dir.name not in (f"{resume_at:06d}", "last"):
-            shutil.rmtree(step_dir)
-    (checkpoints / "last").unlink()
-    (checkpoints / "last").symlink_to(f"{resume_at:06d}")
-    run_cli("lerobot-train", "--resume=true", f"--output_dir={run}",
-            f"--config_path={checkpoints / 'last' / 'pretrained_model' / 'train_config.json'}")
-    resumed = load_file(checkpoints / "000006" / "pretrained_model" / "model.safetensors")
-    assert int(resumed["training_step"]) == 6
-    for key, value in expected.items():
-        torch.testing.assert_close(resumed[key], value, msg=f"{key} differs after resuming at step {resume_at}")
+    run = shutil.copytree(trained_quest, tmp_path / "run", symlinks=True)
+    resume_from(run, resume_at)
+    assert_same_training_state(run / "checkpoints" / "000006", trained_quest / "checkpoints" / "000006",
+                               f"resumed at step {resume_at}")
 
 
 def test_bad_chunk_size_is_refused_by_lerobot_train(metaworld_dataset, tmp_path):

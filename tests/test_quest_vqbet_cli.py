@@ -12,8 +12,8 @@ import torch
 from safetensors.torch import load_file
 
 from lerobot_quest.policies.quest_vqbet.modeling_quest_vqbet import QuestVQBeTPolicy
-from tests.conftest import (TINY_VQBET, assert_evaluated, assert_trains_with_frozen_tokenizer, eval_on_metaworld,
-                            load_json, run_cli, train)
+from tests.conftest import (TINY_VQBET, assert_evaluated, assert_same_training_state,
+                            assert_trains_with_frozen_tokenizer, eval_on_metaworld, load_json, resume_from, train)
 
 pytestmark = pytest.mark.slow
 
@@ -43,9 +43,10 @@ def write_metaworld(root: Path, tasks: list[str], episodes: int, obs_type: str, 
 
 @pytest.fixture(scope="module")
 def trained_vqbet(tmp_path_factory, metaworld_dataset) -> Path:
-    """Both stages through lerobot-train (3 + 3 steps), checkpoints at 2, 4 and 6; the log is kept in train.log."""
+    """Both stages through lerobot-train (3 + 3 steps), a checkpoint after every step; the log is kept in
+    train.log."""
     out = tmp_path_factory.mktemp("runs") / "quest_vqbet"
-    proc = train(metaworld_dataset, out, *TINY_VQBET, "--steps=6", "--save_freq=2", "--policy.tokenizer_steps=3")
+    proc = train(metaworld_dataset, out, *TINY_VQBET, "--steps=6", "--save_freq=1", "--policy.tokenizer_steps=3")
     (out / "train.log").write_text(proc.stdout + proc.stderr)
     return out
 
@@ -64,25 +65,17 @@ def test_train_both_stages_then_eval(trained_vqbet, tmp_path):
     assert_evaluated(eval_on_metaworld(final, tmp_path / "eval"), n_episodes=2)
 
 
-def test_resume_across_the_stage_switch_matches_an_uninterrupted_run(trained_vqbet, tmp_path):
-    """Cut the run back to step 2 (stage 1 of 3 steps) and resume: the phase comes from the checkpoint, the
-    resumed run switches stage at step 3 and ends bit-identical (LeRobot's vqbet restarts its VQ phase)."""
-    run = tmp_path / "run"
-    shutil.copytree(trained_vqbet, run, symlinks=True)
-    checkpoints = run / "checkpoints"
-    expected = load_file(checkpoints / "000006" / "pretrained_model" / "model.safetensors")
-    for step_dir in checkpoints.iterdir():
-        if step_dir.name not in ("000002", "last"):
-            shutil.rmtree(step_dir)
-    (checkpoints / "last").unlink()
-    (checkpoints / "last").symlink_to("000002")
-    proc = run_cli("lerobot-train", "--resume=true", f"--output_dir={run}",
-                   f"--config_path={checkpoints / 'last' / 'pretrained_model' / 'train_config.json'}")
+@pytest.mark.parametrize("resume_at", [2, 3, 5], ids=["stage1", "switch", "stage2"])
+def test_resume_matches_an_uninterrupted_run(trained_vqbet, tmp_path, resume_at):
+    """Cut the run back to a checkpoint of stage 1 (of 3 steps), of its last tokenizer step or of stage 2 and
+    resume: the phase comes from the checkpoint (LeRobot's vqbet restarts its VQ phase), the resumed run switches
+    stage at step 3 when it has not yet, and ends bit-identical, optimizer included."""
+    run = shutil.copytree(trained_vqbet, tmp_path / "run", symlinks=True)
+    proc = resume_from(run, resume_at)
     assert "stage:2.000" in proc.stdout + proc.stderr
-    resumed = load_file(checkpoints / "000006" / "pretrained_model" / "model.safetensors")
-    assert int(resumed["training_step"]) == 6
-    for key, value in expected.items():
-        torch.testing.assert_close(resumed[key], value, msg=f"{key} differs after resuming at step 2")
+    assert ("stage:1.000" in proc.stdout + proc.stderr) == (resume_at < 3)
+    assert_same_training_state(run / "checkpoints" / "000006", trained_vqbet / "checkpoints" / "000006",
+                               f"resumed at step {resume_at}")
 
 
 def test_goal_conditioned_state_only_training(tmp_path):
