@@ -117,17 +117,18 @@ def test_replanning_predicts_only_the_codes_the_executed_actions_need(tokenizer,
 
 @pytest.mark.parametrize("position_embedding", ["learned", "sinusoidal"])
 def test_kv_cached_sampling_matches_full_recomputation(position_embedding):
-    """The cached loop's logits at every code are the teacher-forced ones of the codes it drew (top-5 draws, so
-    the codes are not all argmaxes); positions are made large so that any position off by one shows."""
+    """The distribution the cached loop draws each code from (all codes, temperature 1) is the softmax of the
+    teacher-forced logits of the codes it drew; positions are made large so that any position off by one shows."""
     policy = tiny_policy(STATE, prior_position_embedding=position_embedding).eval()
     if position_embedding == "learned":
         with torch.no_grad():
             policy.prior.position.normal_()
     context = policy._context(observation(STATE, batch=8, time_axis=True))
     torch.manual_seed(3)
-    codes, logits = policy.prior.sample(context, top_k=5, temperature=1.0, return_logits=True)
+    codebook_size = policy.prior.codebook_size
+    codes, probs = policy.prior.sample(context, top_k=codebook_size, temperature=1.0, return_probs=True)
     assert codes.shape == (8, policy.prior.n_codes) and len(codes.unique()) > 1
-    torch.testing.assert_close(logits, policy.prior(context, codes), rtol=0, atol=1e-5)
+    torch.testing.assert_close(probs, policy.prior(context, codes).softmax(-1), rtol=0, atol=1e-6)
 
 
 def test_authors_optimiser_groups_exempt_biases_norms_and_embeddings_from_weight_decay():

@@ -51,28 +51,30 @@ class SkillPrior(nn.Module):
 
     @torch.no_grad()
     def sample(self, context: Tensor, top_k: int, temperature: float, n_codes: int | None = None,
-               return_logits: bool = False) -> Tensor | tuple[Tensor, Tensor]:
+               return_probs: bool = False) -> Tensor | tuple[Tensor, Tensor]:
         """The first `n_codes` (all by default) codes (B, n_codes); later codes never influence earlier ones, so
         a shorter sample is exactly the prefix of a full one drawn with the same random state. With
-        `return_logits`, also the cached loop's logits (B, n_codes, codebook_size) before the temperature, so
-        tests can hold them against the teacher-forced `forward`."""
+        `return_probs`, also the distribution each code was drawn from (B, n_codes, codebook_size; 0 outside
+        the top k), so tests can hold the cached loop against teacher forcing and pin what it samples from."""
         n_codes = self.n_codes if n_codes is None else n_codes
         x = torch.cat([context, self._start(context.shape[0])], dim=1)
         caches = KVCaches.empty(len(self.transformer.blocks), x.shape[1] + n_codes - 1)
         h = self.transformer(x + self.position[:, : x.shape[1]], caches=caches)[:, -1]
-        codes, all_logits = [], []
+        codes, all_probs = [], []
         for i in range(n_codes):
-            logits = self.head(h)
-            all_logits.append(logits)
-            values, indices = (logits / temperature).topk(min(top_k, self.codebook_size), dim=-1)
-            choice = torch.multinomial(values.float().softmax(dim=-1), 1)
+            logits = self.head(h) / temperature
+            values, indices = logits.topk(min(top_k, self.codebook_size), dim=-1)
+            probs = values.float().softmax(dim=-1)
+            choice = torch.multinomial(probs, 1)
             codes.append(indices.gather(-1, choice))
+            if return_probs:
+                all_probs.append(torch.zeros_like(logits, dtype=torch.float32).scatter(-1, indices, probs))
             if i + 1 < n_codes:
                 position = self.context_len + 1 + i
                 x = self.code_embedding(codes[-1]) + self.position[:, position: position + 1]
                 h = self.transformer(x, caches=caches)[:, -1]
         codes = torch.cat(codes, dim=1)
-        return (codes, torch.stack(all_logits, dim=1)) if return_logits else codes
+        return (codes, torch.stack(all_probs, dim=1)) if return_probs else codes
 
 
 class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
