@@ -45,6 +45,22 @@ def random_episodes(cfg, n_episodes: int, steps: int, scale: float, seed: int = 
     env.close()
 
 
+@pytest.mark.parametrize(("env_type", "value"), [("maze", float("inf")), *((env_type, float("nan")) for env_type in (
+    "maze", "kitchen", "ant_multimodal", "metaworld_state"))], ids=lambda v: str(v))
+def test_non_finite_actions_are_refused_naming_the_env(env_type, value):
+    """Clipping keeps NaN and MuJoCo resets an unstable simulation silently: without the refusal a policy
+    emitting NaN scores like an idle one and lerobot-eval exits 0."""
+    from lerobot.envs.configs import EnvConfig
+
+    vector_env, env = single_env(EnvConfig.get_choice_class(env_type)())
+    env.reset(seed=0)
+    action = np.zeros(env.action_space.shape, dtype=np.float32)
+    action[1] = value
+    with pytest.raises(ValueError, match=rf"env.type={env_type}: the action holds NaN or inf \(first at action\[1\]"):
+        env.step(action)
+    vector_env.close()
+
+
 # --- goal bookkeeping and metrics ------------------------------------------------------------------------------
 
 def test_goal_progress_records_each_goal_once_in_order():
@@ -219,6 +235,7 @@ def test_tiny_quest_trains_and_lerobot_eval_runs(env_type, maze_dataset, tmp_pat
             "--eval.batch_size=1", "--eval.use_async_envs=false", f"--output_dir={tmp_path / 'eval'}",
             "--policy.device=cpu")
     overall = load_json(tmp_path / "eval" / "eval_info.json")["overall"]
+    # lerobot-eval ran to its end, so every action was finite (the envs refuse NaN/inf, tested above).
     # An untrained policy reaches a whole number of goals (+1 reward each) in 8 steps, never all four (success).
     assert overall["n_episodes"] == 1 and overall["avg_sum_reward"] in (0.0, 1.0, 2.0, 3.0), overall
     assert overall["pc_success"] == 0.0, overall

@@ -29,7 +29,7 @@ from gymnasium.envs.mujoco.ant_v5 import AntEnv
 from lerobot.envs.configs import EnvConfig
 
 from lerobot_quest.envs.arena import GOAL_COLOURS, add_goal_markers, add_walls, fast_render_settings
-from lerobot_quest.envs.common import check_obs_type
+from lerobot_quest.envs.common import check_obs_type, clipped_action
 from lerobot_quest.envs.multigoal import (GoalProgress, MultiGoalEnvConfig, goal_dataset_features, goal_observation_space,
                                           points_within)
 
@@ -126,7 +126,7 @@ class MultimodalAntEnv(AntEnv):
         return obs
 
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict[str, Any]]:
-        action = np.clip(np.asarray(action, dtype=np.float64), -ANT_TORQUE_LIMIT, ANT_TORQUE_LIMIT)
+        action = clipped_action("ant_multimodal", action, ANT_TORQUE_LIMIT)
         self.do_simulation(action, self.frame_skip)
         self._steps += 1
         reward = float(self.progress.mark(points_within(self.data.qpos[:2], self.goals, ANT_REACH_RADIUS)))

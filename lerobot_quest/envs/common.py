@@ -7,6 +7,7 @@ from collections.abc import Callable
 from types import ModuleType
 
 import gymnasium as gym
+import numpy as np
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE
 
@@ -20,6 +21,18 @@ def check_obs_type(obs_type: str) -> str:
     if obs_type not in OBS_TYPES:
         raise ValueError(f"env.obs_type must be one of {OBS_TYPES}, got {obs_type!r}")
     return obs_type
+
+
+def clipped_action(env_type: str, action, limit: float, dtype=np.float64) -> np.ndarray:
+    """The action as an array clipped to [-limit, limit]; NaN or inf is refused, naming the env and the first bad
+    dimension: clipping keeps NaN, and MuJoCo would silently reset the unstable simulation, so a policy emitting
+    NaN would score like an idle one instead of stopping lerobot-eval."""
+    action = np.asarray(action, dtype=dtype)
+    bad = np.flatnonzero(~np.isfinite(action))
+    if bad.size:
+        raise ValueError(f"env.type={env_type}: the action holds NaN or inf (first at action[{int(bad[0])}] = "
+                         f"{action.reshape(-1)[bad[0]]}); the policy's output is broken")
+    return np.clip(action, -limit, limit)
 
 
 def image_feature(height: int, width: int) -> dict:

@@ -28,7 +28,7 @@ from lerobot.configs.types import PolicyFeature
 from lerobot.envs.configs import EnvConfig
 
 from lerobot_quest.envs.arena import fast_render_settings
-from lerobot_quest.envs.common import (FEATURES_MAP, check_obs_type, env_policy_features, image_feature,
+from lerobot_quest.envs.common import (FEATURES_MAP, check_obs_type, clipped_action, env_policy_features, image_feature,
                                        import_gymnasium_robotics, make_vector_env)
 from lerobot_quest.envs.multigoal import GoalProgress
 
@@ -118,7 +118,7 @@ class KitchenStateEnv(gym.Env):
         return self._observation(raw), self._info()
 
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict[str, Any]]:
-        action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        action = clipped_action("kitchen", action, 1.0)
         raw, _, _, _, info = self._env.step(action)
         self._steps += 1
         reward = float(self.progress.mark(self.tasks.index(task) for task in info["step_task_completions"]))

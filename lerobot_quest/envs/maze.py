@@ -28,7 +28,7 @@ from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from lerobot.envs.configs import EnvConfig
 
 from lerobot_quest.envs.arena import GOAL_COLOURS, add_goal_markers, add_walls, fast_render_settings
-from lerobot_quest.envs.common import check_obs_type, import_gymnasium_robotics
+from lerobot_quest.envs.common import check_obs_type, clipped_action, import_gymnasium_robotics
 from lerobot_quest.envs.multigoal import (GoalProgress, MultiGoalEnvConfig, goal_dataset_features, goal_observation_space,
                                           points_within)
 
@@ -130,7 +130,7 @@ class FourGoalMazeEnv(gym.Env):
                             np.zeros(2) if velocity is None else np.asarray(velocity, dtype=np.float64))
 
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict[str, Any]]:
-        action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        action = clipped_action("maze", action, 1.0)
         self._sim.do_simulation(action, MAZE_FRAME_SKIP)
         self._steps += 1
         reward = float(self.progress.mark(points_within(self._sim.state, self.goals, MAZE_REACH_RADIUS)))

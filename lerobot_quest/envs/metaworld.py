@@ -16,7 +16,8 @@ from gymnasium import spaces
 from lerobot.configs.types import PolicyFeature
 from lerobot.envs.configs import EnvConfig
 
-from lerobot_quest.envs.common import FEATURES_MAP, check_obs_type, env_policy_features, image_feature, make_vector_env
+from lerobot_quest.envs.common import (FEATURES_MAP, check_obs_type, clipped_action, env_policy_features, image_feature,
+                                       make_vector_env)
 
 STATE_DIM, AGENT_POS_DIM, ACTION_DIM = 39, 4, 4
 
@@ -107,7 +108,7 @@ class MetaWorldStateEnv(gym.Env):
         return self._observation(state), {"is_success": False}
 
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict[str, Any]]:
-        action = np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0)
+        action = clipped_action("metaworld_state", action, 1.0, np.float32)
         state, reward, _, _, info = self._env.step(action)
         self._state = state
         self._steps += 1
