@@ -12,7 +12,7 @@ import torch
 from lerobot_quest.data.action_chunks import ActionChunks
 from lerobot_quest.tokenizers import ActionTokenizer, FSQSkillTokenizer, FSQTokenizerConfig
 from lerobot_quest.tokenizers.normalization import ActionNormalization
-from tests.conftest import TINY_QUEST, run_cli, train
+from tests.conftest import TINY_QUEST, assert_tensors_equal, run_cli, train
 
 SMALL = ["--tokenizer.hidden_dim=32", "--tokenizer.n_heads=2", "--tokenizer.encoder_layers=1",
          "--tokenizer.decoder_layers=1", "--tokenizer.chunk_size=8", "--batch_size=32", "--log_freq=2"]
@@ -34,19 +34,36 @@ def trained_tokenizer(metaworld_dataset, tmp_path_factory) -> Path:
     return out
 
 
-def test_train_writes_tokenizer_with_model_card(trained_tokenizer):
+def test_train_writes_tokenizer_with_model_card(trained_tokenizer, metaworld_dataset):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_quest.tokenizers.training import split_episodes
+
     tokenizer_dir = trained_tokenizer / "tokenizer"
     config = json.loads((tokenizer_dir / "config.json").read_text())
     assert config["type"] == "fsq" and config["format_version"] == 1 and config["action_dim"] == 4
     assert config["normalization"]["mode"] == "MIN_MAX" and len(config["normalization"]["min"]) == 4
     card = (tokenizer_dir / "README.md").read_text()
     assert "local/mw_two_tasks" in card and "reconstruction L1" in card and "codebook usage" in card
+    # The held-out metrics are those of the saved tokenizer on the held-out episode's chunks.
     metrics = json.loads((tokenizer_dir / "metrics.json").read_text())
-    assert metrics["recon_l1"] > 0 and 0 < metrics["codebook_usage"] <= 1
+    tokenizer = ActionTokenizer.from_pretrained(tokenizer_dir)
+    chunks = ActionChunks.from_dataset(LeRobotDataset("local/mw", root=metaworld_dataset), tokenizer.chunk_size)
+    _, held_out = split_episodes(chunks.episodes, 0.1, 1000)  # the defaults of --val_fraction and --seed
+    assert len(held_out) == 1
+    actions, is_pad = chunks.chunks(chunks.frames_of(held_out))
+    codes = tokenizer.encode(actions)
+    assert metrics["codebook_usage"] == pytest.approx(len(codes.unique()) / tokenizer.codebook_size, rel=1e-6)
+    error = (tokenizer.normalize(tokenizer.decode(codes)) - tokenizer.normalize(actions)).abs()[~is_pad]
+    assert metrics["recon_l1"] == pytest.approx(error.mean().item(), rel=1e-5)
     assert sorted(p.name for p in (trained_tokenizer / "checkpoints").iterdir()) == ["000003", "000006", "last"]
 
 
-def test_resume_continues_to_the_same_weights(trained_tokenizer, tmp_path):
+def test_resume_continues_to_the_same_weights_and_optimizer(trained_tokenizer, tmp_path):
+    from safetensors.torch import load_file
+
+    from lerobot_quest.tokenizers.training import STATE_FILE
+
     out = shutil.copytree(trained_tokenizer, tmp_path / "run", symlinks=True)
     # Cut the run back to its step-3 checkpoint, as if it had stopped there, and resume it.
     shutil.rmtree(out / "tokenizer")
@@ -57,10 +74,16 @@ def test_resume_continues_to_the_same_weights(trained_tokenizer, tmp_path):
     run_cli("lerobot-quest-tokenizer", "train", f"--dataset.repo_id={config['dataset']['repo_id']}",
             f"--dataset.root={config['dataset']['root']}", *SMALL, "--steps=6", "--save_freq=3", "--val_freq=3",
             f"--output_dir={out}", "--resume=true")
-    resumed = ActionTokenizer.from_pretrained(out / "tokenizer").state_dict()
-    uninterrupted = ActionTokenizer.from_pretrained(trained_tokenizer / "tokenizer").state_dict()
-    for key, value in uninterrupted.items():
-        torch.testing.assert_close(resumed[key], value, msg=key)
+    for name in ("tokenizer/model.safetensors", "checkpoints/000006/tokenizer/model.safetensors"):
+        assert_tensors_equal(load_file(out / name), load_file(trained_tokenizer / name), name)
+    resumed, uninterrupted = (torch.load(run / "checkpoints" / "000006" / STATE_FILE, weights_only=False)
+                              for run in (out, trained_tokenizer))
+    optimizer_state = {name: {f"{param}.{key}": value for param, state in run["optimizer"]["state"].items()
+                              for key, value in state.items()} for name, run in (("resumed", resumed),
+                                                                                 ("uninterrupted", uninterrupted))}
+    assert_tensors_equal(optimizer_state["resumed"], optimizer_state["uninterrupted"], "optimizer state")
+    assert resumed["optimizer"]["param_groups"] == uninterrupted["optimizer"]["param_groups"]
+    assert resumed["scheduler"] == uninterrupted["scheduler"] and resumed["step"] == 6
 
 
 def test_existing_output_dir_is_refused(trained_tokenizer, metaworld_dataset):
