@@ -146,9 +146,10 @@ def test_decode_refuses_codes_outside_the_codebook(kind, bad):
         tok.decode(codes)
 
 
-def test_decode_refuses_float_codes():
-    tok = tokenizer("fsq")
-    with pytest.raises(ValueError, match="decodes integer codes, got a torch.float32 tensor"):
+@pytest.mark.parametrize("kind", list(TOKENIZERS))
+def test_decode_refuses_float_codes(kind):
+    tok = tokenizer(kind)
+    with pytest.raises(ValueError, match=rf"{kind} tokenizer decodes integer codes, got a torch.float32 tensor"):
         tok.decode(torch.zeros(1, tok.tokens_per_chunk))
 
 
@@ -216,6 +217,27 @@ def test_non_finite_normalisation_in_a_saved_tokenizer_is_refused(saved_tokenize
         ActionTokenizer.from_pretrained(folder)
 
 
+def test_frozen_tokenizer_with_another_chunk_length_is_refused(saved_tokenizer):
+    expected = tiny_fsq(action_dim=2, chunk_size=16)
+    with pytest.raises(ValueError, match=rf"tokenizer {re.escape(str(saved_tokenizer))} encodes chunks of 8 actions "
+                                         r"but policy.tokenizer.chunk_size is 16; pass --policy.tokenizer.chunk_size=8"):
+        load_frozen_tokenizer(str(saved_tokenizer), expected)
+
+
+@pytest.mark.parametrize(("data_min", "data_max", "refused"), [
+    ([-1.19, 0.0], [1.0, 2.19], None),  # within 10 % of each range ([-1, 1], [0, 2]): fits
+    ([-1.21, 0.0], [1.0, 2.0], 0), ([-1.0, 0.0], [1.0, 2.21], 1), ([-1.0, -0.21], [1.0, 2.0], 1)])
+def test_a_frozen_tokenizer_fits_actions_within_a_tenth_of_its_range(data_min, data_max, refused):
+    normalization = ActionNormalization(min=[-1.0, 0.0], max=[1.0, 2.0])
+    stats = {"min": np.array(data_min), "max": np.array(data_max)}
+    if refused is None:
+        normalization.check_fits(stats, "tok")
+        return
+    with pytest.raises(ValueError, match=rf"tok: the dataset's action\[{refused}\] spans .* outside the range the "
+                                         r"tokenizer was trained on .*its normalisation does not fit this dataset"):
+        normalization.check_fits(stats, "tok")
+
+
 def test_non_finite_action_stats_are_refused_by_the_tokenizer_normalisation():
     stats = {"min": np.array([-1.0, -1.0]), "max": np.array([1.0, np.inf]), "mean": np.zeros(2),
              "std": np.array([1.0, np.nan])}
@@ -235,8 +257,37 @@ def test_tokenizer_cli_refuses_a_run_that_trains_nothing(tmp_path, capsys, flag)
     assert not out.exists()  # nothing was written
 
 
+@pytest.mark.parametrize("flag", ["--log_freq=0", "--val_freq=0", "--save_freq=-1"])
+def test_tokenizer_cli_refuses_frequencies_below_one(tmp_path, flag):
+    out = tmp_path / "run"
+    name, value = flag.split("=")
+    with pytest.raises(SystemExit, match=rf"lerobot-quest-tokenizer train: {name} must be >= 1, got {value}$"):
+        tokenizer_cli.main(["train", "--dataset.repo_id=local/none", f"--output_dir={out}", flag])
+    assert not out.exists()
+
+
+def test_tokenizer_cli_refuses_a_dataset_with_inf_actions(inf_dataset, tmp_path):
+    before = snapshot(inf_dataset)
+    out = tmp_path / "run"
+    # Episode 1 frame 5 of episodes of 12 frames: frame 17 of the dataset.
+    with pytest.raises(SystemExit, match=r"lerobot-quest-tokenizer train: the dataset's 'action' contains NaN or inf "
+                                         r"\(first at frame 17\)"):
+        tokenizer_cli.main(["train", f"--dataset.repo_id=local/{inf_dataset.name}", f"--dataset.root={inf_dataset}",
+                            f"--output_dir={out}", "--steps=2", "--batch_size=2"])
+    assert not out.exists() and snapshot(inf_dataset) == before
+
+
+@pytest.mark.parametrize("argv", [["train", "--help"], ["plot", "--help"], *([fmt, "--help"] for fmt in (
+    "libero", "vqbet-kitchen", "minari-kitchen", "vqbet-ant", "pusht-zarr"))], ids=lambda argv: argv[0])
+def test_every_subcommand_help_exits_zero(argv, capsys):
+    main = tokenizer_cli.main if argv[0] in ("train", "plot") else convert_cli.main
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code in (0, None) and "usage" in capsys.readouterr().out.lower()
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("command", [["lerobot-quest-tokenizer", "--help"], ["lerobot-quest-convert", "--help"],
+@pytest.mark.parametrize("command", [["lerobot-quest-libero-setup", "--help"], ["lerobot-quest-tokenizer", "--help"], ["lerobot-quest-convert", "--help"],
                                      ["lerobot-quest-generate", "--help"]], ids=lambda c: c[0])
 def test_help_exits_zero(command):
     proc = subprocess.run([str(BIN / command[0]), *command[1:]], capture_output=True, text=True, timeout=120)
@@ -333,6 +384,63 @@ def test_damaged_policy_checkpoint_names_the_file(tmp_path):
         QuestPolicy.from_pretrained(tmp_path, config=policy.config)
 
 
+def test_missing_policy_checkpoint_weights_name_the_file(tmp_path):
+    policy = make_policy("quest")
+    policy.save_pretrained(tmp_path)
+    (tmp_path / "model.safetensors").unlink()
+    with pytest.raises(FileNotFoundError, match=re.escape(f"checkpoint weights not found: {tmp_path / 'model.safetensors'}")):
+        QuestPolicy.from_pretrained(tmp_path, config=policy.config)
+
+
+@pytest.mark.parametrize("kind", list(POLICIES))
+def test_non_finite_policy_checkpoint_weights_name_the_file_and_tensor(kind, tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    policy = make_policy(kind)
+    policy.save_pretrained(tmp_path)
+    weights = load_file(tmp_path / "model.safetensors")
+    name = next(key for key in weights if key.startswith("observation_encoder.low_dim") and key.endswith("weight"))
+    weights[name][0, 0] = float("inf")
+    save_file(weights, tmp_path / "model.safetensors")
+    with pytest.raises(ValueError, match=rf"{re.escape(str(tmp_path / 'model.safetensors'))}: weight '{re.escape(name)}' "
+                                         r"holds 1 NaN or inf value"):
+        POLICIES[kind].from_pretrained(tmp_path, config=policy.config)
+
+
+@pytest.mark.parametrize("kind", list(POLICIES))
+def test_another_action_dimension_is_refused_naming_both_shapes(kind):
+    tok = tiny_fsq(action_dim=3) if kind == "quest" else tiny_rvq(action_dim=3)
+    with pytest.raises(ValueError, match=r"policy.tokenizer.action_dim \(3\) does not match the action dimension of "
+                                         r"the dataset or environment: 'action' has shape \(2,\), the policy expects "
+                                         r"\(3,\)"):
+        make_policy(kind, tokenizer=tok)
+
+
+@pytest.mark.parametrize("kind", list(POLICIES))
+def test_non_finite_observation_statistics_are_refused_naming_the_feature(kind, tmp_path):
+    def episodes_with_inf_state():
+        for episode in episodes():
+            episode[3]["observation.environment_state"] = np.array([0, 0, -np.inf, 0], dtype=np.float32)
+            yield episode
+
+    root = tmp_path / "inf_state"
+    write_dataset(root, "local/inf_state", fps=10, features=FEATURES, episodes=episodes_with_inf_state())
+    meta = LeRobotDatasetMetadata("local/inf_state", root=root)
+    with pytest.raises(ValueError, match=r"the dataset statistics of 'observation.environment_state' are not finite "
+                                         r"\(min\[2\] = -inf\)"):
+        make_policy(kind, dataset_meta=meta)
+
+
+@pytest.mark.parametrize("kind", list(POLICIES))
+def test_a_normaliser_other_than_identity_for_observations_is_refused(kind):
+    from lerobot.configs.types import NormalizationMode
+
+    config = policy_config(kind)
+    config.normalization_mapping = {**config.normalization_mapping, "ENV": NormalizationMode.MIN_MAX}
+    with pytest.raises(ValueError, match=rf"policy.normalization_mapping\['ENV'\] must be IDENTITY for {kind}"):
+        POLICIES[kind](config)
+
+
 # ---- the dataset writer never deletes what it did not make ----------------------------------------------------------
 
 def test_a_dataset_that_appears_during_writing_is_kept(tmp_path):
@@ -378,6 +486,13 @@ def test_overwrite_refuses_a_folder_that_is_not_a_dataset(tmp_path):
     with pytest.raises(FileExistsError, match=r"is a folder that is not a LeRobotDataset \(no meta/info.json\)"):
         write_dataset(root, "local/x", fps=10, features=FEATURES, episodes=episodes(), overwrite=True)
     assert snapshot(root) == {"thesis.tex": b"years of work"}
+
+
+def test_overwrite_fills_an_empty_folder(tmp_path):
+    root = tmp_path / "empty"
+    root.mkdir()
+    write_dataset(root, "local/empty", fps=10, features=FEATURES, episodes=episodes(n=1), overwrite=True)
+    assert LeRobotDataset("local/empty", root=root).num_episodes == 1
 
 
 def test_overwrite_replaces_a_dataset(tmp_path):

@@ -80,7 +80,14 @@ def test_loss_ignores_padded_steps():
     corrupted[:, 20:] = 100.0  # padded steps lie past the episode end: their values must not count
     loss_corrupted, _ = tokenizer.compute_loss(corrupted, pad)
     assert torch.isclose(loss, loss_corrupted)
-    assert 0 < metrics["codebook_usage"] <= 1
+
+
+def test_codebook_usage_is_the_share_of_codes_used():
+    tokenizer = make()
+    actions = torch.rand(6, 32, 3) * 2 - 1
+    _, metrics = tokenizer.compute_loss(actions)
+    used = len(tokenizer.encode(actions).unique())
+    assert 1 < used < tokenizer.codebook_size and metrics["codebook_usage"] == used / tokenizer.codebook_size
 
 
 def test_save_load_round_trip(tmp_path):
@@ -98,7 +105,8 @@ def test_unknown_format_version_is_refused(tmp_path):
     make().save_pretrained(tmp_path / "tok")
     config = tmp_path / "tok" / "config.json"
     config.write_text(config.read_text().replace('"format_version": 1', '"format_version": 99'))
-    with pytest.raises(ValueError, match="format version 99"):
+    with pytest.raises(ValueError, match=r"tokenizer format version 99 is not supported by this lerobot_quest \(which "
+                                         r"reads version 1\)"):
         ActionTokenizer.from_pretrained(tmp_path / "tok")
 
 

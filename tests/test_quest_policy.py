@@ -177,7 +177,8 @@ def test_unknown_task_is_refused():
     policy = tiny_policy(STATE).eval()
     obs = observation(STATE)
     obs["task"] = ["juggle"] * 2
-    with pytest.raises(KeyError, match="juggle"):
+    with pytest.raises(KeyError, match=r"task\(s\) \['juggle'\] were not in the training data; known tasks: "
+                                       r"\['open the door', 'press the button'\]"):
         policy.select_action(obs)
 
 
@@ -190,6 +191,42 @@ def test_single_task_policy_acts_on_any_task_string():
     policy.reset()
     torch.manual_seed(1)
     assert torch.equal(policy.select_action({**obs, "task": [""] * 2}), expected)
+
+
+def test_observations_are_min_maxed_and_near_constant_dimensions_only_centred():
+    from lerobot_quest.modules.observation import MinMaxNormalization
+
+    # Dimension 1 varied by 5e-4 < 1e-3 in the training data: centred, not divided by ~0.
+    normalize = MinMaxNormalization("observation.state", 3, {"min": [0.0, 5.0, -4.0], "max": [2.0, 5.0005, 0.0]})
+    x = torch.tensor([[0.0, 5.00025, -4.0], [2.0, 6.00025, 0.0], [1.0, 4.00025, -1.0]])
+    torch.testing.assert_close(normalize(x), torch.tensor([[-1.0, 0.0, -1.0], [1.0, 1.0, 1.0], [0.0, -1.0, 0.5]]))
+
+
+@pytest.mark.parametrize("kind", ["quest", "quest_vqbet"])
+def test_decoded_actions_losses_and_sampling_stay_float32_under_bf16_autocast(kind):
+    from lerobot_quest.policies.quest_vqbet.modeling_quest_vqbet import sample_codes
+    from tests.test_bad_inputs import make_policy, training_batch as bad_inputs_batch
+
+    policy = make_policy(kind, tokenizer_steps=1)
+    batch = bad_inputs_batch(policy)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        for stage in (1, 2):
+            loss, metrics = policy.forward(batch)
+            assert metrics["stage"] == stage and loss.dtype == torch.float32, stage
+            loss.backward()
+            policy.update()
+        policy.eval()
+        obs = {key: value[:, -1] for key, value in batch.items() if key.startswith("observation")}
+        assert policy.select_action({**obs, "task": batch["task"]}).dtype == torch.float32
+        logits = torch.randn(4096, 8).to(torch.bfloat16)
+        if kind == "quest":
+            context = policy._context(batch)
+            assert policy.prior.sample(context, 5, 0.8, return_probs=True)[1].dtype == torch.float32
+        else:  # the draws of bf16 logits are those of the same logits in float32: the softmax runs in float32
+            torch.manual_seed(0)
+            draws = sample_codes(logits, 0.8)
+            torch.manual_seed(0)
+            assert torch.equal(draws, sample_codes(logits.float(), 0.8))
 
 
 def test_n_action_steps_longer_than_chunk_is_refused():
@@ -231,37 +268,54 @@ def new_task(tmp_path_factory) -> Path:
     return root
 
 
-def first_actions(checkpoint: Path, frames: dict) -> Tensor:
-    """The first action of a checkpoint, loaded with its own processors as lerobot-eval does, on dataset frames."""
+def seen_by_the_prior(checkpoint: Path, frames: dict) -> tuple[Tensor, Tensor]:
+    """What a checkpoint, loaded with its own processors as lerobot-eval loads it, makes of dataset frames: the
+    context tokens its prior reads (observations through LeRobot's normaliser and the model's) and its first
+    greedy (top_k=1) action."""
     from lerobot.policies.factory import make_pre_post_processors
 
     policy = QuestPolicy.from_pretrained(checkpoint).eval()
+    policy.config.top_k = 1
     preprocessor, postprocessor = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
-    torch.manual_seed(3)
-    return postprocessor(policy.select_action(preprocessor(dict(frames))))
+    batch = preprocessor(dict(frames))
+    context = policy._context({key: value if key == "task" else value[:, None] for key, value in batch.items()
+                               if key in (*policy.observation_encoder.keys, "task")})
+    return context, postprocessor(policy.select_action(batch))
 
 
 @pytest.mark.slow
 def test_fine_tuning_sees_observations_scaled_as_in_pretraining(trained_quest, metaworld_dataset, new_task,
                                                                 tmp_path):
     """lerobot-train --policy.path swaps LeRobot's normaliser statistics for the new dataset's; the policy's
-    observations must stay scaled as in pretraining: at fine-tuning step 0 (lr 0), the same actions."""
+    observations must stay scaled as in pretraining: at fine-tuning step 0 (lr 0) its prior reads the same
+    context tokens from the same frames, and the greedy actions are the same."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from lerobot_quest.modules.observation import MinMaxNormalization
 
     start = trained_quest / "checkpoints" / "last" / "pretrained_model"
     train(new_task, tmp_path / "ft", f"--policy.path={start}", "--policy.optimizer_lr=0", "--steps=1",
           "--save_freq=1")
     tuned = tmp_path / "ft" / "checkpoints" / "last" / "pretrained_model"
-    # The fine-tuning dataset's statistics differ from pretraining's, and LeRobot saved them with the new run.
-    old, new = (load_json(root / "meta" / "stats.json")["observation.environment_state"]
-                for root in (metaworld_dataset, new_task))
-    assert old["max"] != new["max"]
     dataset = LeRobotDataset("local/mw_two_tasks", root=metaworld_dataset)
     samples = [dataset[i] for i in (0, 40, len(dataset) - 1)]  # both pretraining tasks
-    frames = {key: torch.stack([s[key] for s in samples]) for key in ("observation.state",
-                                                                     "observation.environment_state")}
+    keys = ("observation.state", "observation.environment_state")
+    frames = {key: torch.stack([s[key] for s in samples]) for key in keys}
     frames["task"] = [s["task"] for s in samples]
-    assert torch.equal(first_actions(tuned, frames), first_actions(start, frames))
+    (tuned_context, tuned_action), (start_context, start_action) = (seen_by_the_prior(checkpoint, frames)
+                                                                    for checkpoint in (tuned, start))
+    assert torch.equal(tuned_context, start_context) and torch.equal(tuned_action, start_action)
+    # The tokens do depend on the observations (so the test would see them rescaled) ...
+    rescaled = {**frames, "observation.environment_state": frames["observation.environment_state"] * 3}
+    assert not torch.allclose(seen_by_the_prior(start, rescaled)[0], start_context)
+    # ... and the fine-tuning dataset's statistics, which LeRobot saved with the new run, would rescale them.
+    weights = load_file(tuned / "model.safetensors")
+    for key in keys:
+        new_stats = load_json(new_task / "meta" / "stats.json")[key]
+        refit = MinMaxNormalization(key, len(new_stats["min"]), new_stats)
+        name = f"observation_encoder.normalize.{key.replace('.', '_')}"
+        assert not torch.equal(refit.center, weights[f"{name}.center"]), key
+        assert torch.equal(weights[f"{name}.center"], load_file(start / "model.safetensors")[f"{name}.center"])
 
 
 @pytest.mark.slow

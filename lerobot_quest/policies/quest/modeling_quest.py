@@ -68,7 +68,7 @@ class SkillPrior(nn.Module):
             choice = torch.multinomial(probs, 1)
             codes.append(indices.gather(-1, choice))
             if return_probs:
-                all_probs.append(torch.zeros_like(logits, dtype=torch.float32).scatter(-1, indices, probs))
+                all_probs.append(logits.new_zeros(logits.shape, dtype=probs.dtype).scatter(-1, indices, probs))
             if i + 1 < n_codes:
                 position = self.context_len + 1 + i
                 x = self.code_embedding(codes[-1]) + self.position[:, position: position + 1]
