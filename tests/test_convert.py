@@ -198,8 +198,8 @@ def converted(tmp_path_factory) -> dict[str, tuple[Path, Path]]:
     for fmt, write in SOURCES.items():
         source = write(tmp)
         root = tmp / "datasets" / fmt.replace("-", "_")
-        flags = {"vqbet-kitchen": {"task_from_completions": True},
-                 "libero": {"video": False}}.get(fmt, {})  # PNG: frames compared exactly (video: test_libero.py)
+        flags = {"vqbet-kitchen": {"task_from_completions": True}, "libero": {"video": False},
+                 "pusht-zarr": {"video": False}}.get(fmt, {})  # PNG: frames compared exactly (video: test_libero.py)
         convert(fmt, source, root, **flags)
         out[fmt] = (source, root)
     return out
@@ -220,6 +220,52 @@ def test_converted_dataset_loads_with_env_features(converted, fmt):
     assert dataset.num_episodes == len(LENGTHS) and list(dataset.meta.episodes["length"]) == LENGTHS
     assert episode_tasks(dataset) == tasks
     assert [int(dataset[i]["episode_index"]) for i in (0, LENGTHS[0] - 1, LENGTHS[0])] == [0, 0, 1]
+
+
+def released_values(fmt: str, source: Path) -> dict[str, list[np.ndarray]]:
+    """Per feature, each episode's values as the released files hold them (what the dataset must store)."""
+    if fmt == "vqbet-kitchen":  # time-major (T, N, ...)
+        observations, actions = (np.load(source / f"{name}_seq.npy") for name in ("observations", "actions"))
+        return {"observation.state": [observations[:n, e, :30] for e, n in enumerate(LENGTHS)],
+                "action": [actions[:n, e] for e, n in enumerate(LENGTHS)]}
+    if fmt == "minari-kitchen":  # T + 1 observations: robot qpos [:9], object qpos [18:39]; the last one dropped
+        with h5py.File(source / "data" / "main_data.hdf5") as handle:
+            episodes = [handle[f"episode_{e}"] for e in range(len(LENGTHS))]
+            return {"observation.state": [np.concatenate([g["observations/observation"][:-1, :9],
+                                                          g["observations/observation"][:-1, 18:39]], axis=1)
+                                          for g in episodes],
+                    "action": [g["actions"][:] for g in episodes]}
+    if fmt == "vqbet-ant":  # episode-major (N, T, ...); goal_save: 4 corners (8), then the 4 reached flags
+        state, goals, actions = (np.load(source / f"{name}_save.npy") for name in ("ob", "goal", "a"))
+        return {"observation.state": [state[e, :n] for e, n in enumerate(LENGTHS)],
+                "observation.environment_state": [goals[e, :n, 8:] for e, n in enumerate(LENGTHS)],
+                "action": [actions[e, :n] for e, n in enumerate(LENGTHS)]}
+    assert fmt == "pusht-zarr"
+    store = zarr.open_group(str(source), mode="r")
+    ends = np.asarray(store["meta/episode_ends"][:])
+    starts = np.concatenate([[0], ends[:-1]])
+    values = {"observation.state": store["data/state"][:, :2], "action": store["data/action"][:],
+              "observation.image": np.round(store["data/img"][:]).astype(np.uint8)}
+    return {key: [value[a:b] for a, b in zip(starts, ends, strict=True)] for key, value in values.items()}
+
+
+@pytest.mark.parametrize("fmt", ["vqbet-kitchen", "minari-kitchen", "vqbet-ant", "pusht-zarr"])
+def test_converted_values_are_the_released_ones(converted, fmt):
+    """Every frame of every episode holds the released file's values (PushT's images too, stored as PNG here)."""
+    source, root = converted[fmt]
+    dataset = LeRobotDataset(f"local/{root.name}", root=root)
+    expected = released_values(fmt, source)
+    columns = dataset.hf_dataset.with_format("numpy")[:]
+    starts = np.concatenate([[0], np.cumsum(LENGTHS)[:-1]])
+    for key, episodes in expected.items():
+        for episode, (start, values) in enumerate(zip(starts, episodes, strict=True)):
+            if key == "observation.image":  # decoded frames (C, H, W) in [0, 1]
+                got = np.stack([(dataset[int(start) + t][key].numpy().transpose(1, 2, 0) * 255).round()
+                                for t in (0, len(values) - 1)]).astype(np.uint8)
+                np.testing.assert_array_equal(got, values[[0, -1]], err_msg=f"{key}, episode {episode}")
+                continue
+            got = np.stack(columns[key][start: start + len(values)])
+            np.testing.assert_allclose(got, values, rtol=0, atol=1e-6, err_msg=f"{key}, episode {episode}")
 
 
 def _quaternion_xyzw(axis_angle: np.ndarray) -> np.ndarray:
