@@ -403,7 +403,7 @@ def test_non_finite_policy_checkpoint_weights_name_the_file_and_tensor(kind, tmp
     weights[name][0, 0] = float("inf")
     save_file(weights, tmp_path / "model.safetensors")
     with pytest.raises(ValueError, match=rf"{re.escape(str(tmp_path / 'model.safetensors'))}: weight '{re.escape(name)}' "
-                                         r"holds 1 NaN or inf value"):
+                                         r"holds 1 NaN or inf value\(s\) of \d+; the weights are broken"):
         POLICIES[kind].from_pretrained(tmp_path, config=policy.config)
 
 

@@ -352,4 +352,4 @@ def check_finite_weights(module: nn.Module, path: str | Path) -> None:
         if tensor.is_floating_point() and not torch.isfinite(tensor).all():
             bad = int((~torch.isfinite(tensor)).sum())
             raise ValueError(f"{path}: weight {name!r} holds {bad} NaN or inf value(s) of {tensor.numel()}; the "
-                             f"tokenizer is broken (retrain it or load an earlier checkpoint)")
+                             f"weights are broken (retrain, or load an earlier checkpoint)")
