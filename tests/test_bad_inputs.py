@@ -220,7 +220,8 @@ def test_non_finite_normalisation_in_a_saved_tokenizer_is_refused(saved_tokenize
 def test_frozen_tokenizer_with_another_chunk_length_is_refused(saved_tokenizer):
     expected = tiny_fsq(action_dim=2, chunk_size=16)
     with pytest.raises(ValueError, match=rf"tokenizer {re.escape(str(saved_tokenizer))} encodes chunks of 8 actions "
-                                         r"but policy.tokenizer.chunk_size is 16; pass --policy.tokenizer.chunk_size=8"):
+                                         r"but policy.tokenizer.chunk_size is 16; pass "
+                                         r"--policy.tokenizer.chunk_size=8"):
         load_frozen_tokenizer(str(saved_tokenizer), expected)
 
 
@@ -287,7 +288,8 @@ def test_every_subcommand_help_exits_zero(argv, capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("command", [["lerobot-quest-libero-setup", "--help"], ["lerobot-quest-tokenizer", "--help"], ["lerobot-quest-convert", "--help"],
+@pytest.mark.parametrize("command", [["lerobot-quest-libero-setup", "--help"], ["lerobot-quest-tokenizer", "--help"],
+                                     ["lerobot-quest-convert", "--help"],
                                      ["lerobot-quest-generate", "--help"]], ids=lambda c: c[0])
 def test_help_exits_zero(command):
     proc = subprocess.run([str(BIN / command[0]), *command[1:]], capture_output=True, text=True, timeout=120)
@@ -388,7 +390,8 @@ def test_missing_policy_checkpoint_weights_name_the_file(tmp_path):
     policy = make_policy("quest")
     policy.save_pretrained(tmp_path)
     (tmp_path / "model.safetensors").unlink()
-    with pytest.raises(FileNotFoundError, match=re.escape(f"checkpoint weights not found: {tmp_path / 'model.safetensors'}")):
+    weights = tmp_path / "model.safetensors"
+    with pytest.raises(FileNotFoundError, match=re.escape(f"checkpoint weights not found: {weights}")):
         QuestPolicy.from_pretrained(tmp_path, config=policy.config)
 
 
@@ -402,8 +405,9 @@ def test_non_finite_policy_checkpoint_weights_name_the_file_and_tensor(kind, tmp
     name = next(key for key in weights if key.startswith("observation_encoder.low_dim") and key.endswith("weight"))
     weights[name][0, 0] = float("inf")
     save_file(weights, tmp_path / "model.safetensors")
-    with pytest.raises(ValueError, match=rf"{re.escape(str(tmp_path / 'model.safetensors'))}: weight '{re.escape(name)}' "
-                                         r"holds 1 NaN or inf value\(s\) of \d+; the weights are broken"):
+    file = re.escape(str(tmp_path / "model.safetensors"))
+    with pytest.raises(ValueError, match=rf"{file}: weight '{re.escape(name)}' holds 1 NaN or inf value\(s\) of \d+; "
+                                         r"the weights are broken"):
         POLICIES[kind].from_pretrained(tmp_path, config=policy.config)
 
 

@@ -83,7 +83,10 @@ def write_pusht(path: Path, ends: list[int] | None = None, state_dim: int = 5) -
     rng = _rng(2)
     steps = sum(LENGTHS)
     root = zarr.open_group(str(path), mode="w", zarr_format=2)
-    root.create_array("data/img", data=rng.uniform(0, 255, (steps, 96, 96, 3)).astype(np.float32))
+    # Smooth, different in each channel and step (video keeps them within a few levels; a swap or flip shows).
+    t, y, x = np.meshgrid(np.arange(steps), np.arange(96), np.arange(96), indexing="ij")
+    img = np.stack([2 * x + t, 2 * y + 10, 255 - 2 * x], axis=-1) + rng.uniform(-0.4, 0.4, (steps, 96, 96, 3))
+    root.create_array("data/img", data=np.clip(img, 0, 255).astype(np.float32))
     state = np.concatenate([rng.uniform(50, 450, (steps, 4)), rng.uniform(0, 2 * np.pi, (steps, 1))], axis=1)
     root.create_array("data/state", data=state[:, :state_dim].astype(np.float32))
     root.create_array("data/action", data=rng.uniform(0, 512, (steps, 2)).astype(np.float32))
@@ -198,8 +201,8 @@ def converted(tmp_path_factory) -> dict[str, tuple[Path, Path]]:
     for fmt, write in SOURCES.items():
         source = write(tmp)
         root = tmp / "datasets" / fmt.replace("-", "_")
-        flags = {"vqbet-kitchen": {"task_from_completions": True}, "libero": {"video": False},
-                 "pusht-zarr": {"video": False}}.get(fmt, {})  # PNG: frames compared exactly (video: test_libero.py)
+        flags = {"vqbet-kitchen": {"task_from_completions": True},
+                 "libero": {"video": False}}.get(fmt, {})  # PNG: frames compared exactly (video: test_libero.py)
         convert(fmt, source, root, **flags)
         out[fmt] = (source, root)
     return out
@@ -251,7 +254,8 @@ def released_values(fmt: str, source: Path) -> dict[str, list[np.ndarray]]:
 
 @pytest.mark.parametrize("fmt", ["vqbet-kitchen", "minari-kitchen", "vqbet-ant", "pusht-zarr"])
 def test_converted_values_are_the_released_ones(converted, fmt):
-    """Every frame of every episode holds the released file's values (PushT's images too, stored as PNG here)."""
+    """Every frame of every episode holds the released file's values; PushT's images, stored as video, within a
+    few levels at the first and last frame of each episode."""
     source, root = converted[fmt]
     dataset = LeRobotDataset(f"local/{root.name}", root=root)
     expected = released_values(fmt, source)
@@ -262,7 +266,8 @@ def test_converted_values_are_the_released_ones(converted, fmt):
             if key == "observation.image":  # decoded frames (C, H, W) in [0, 1]
                 got = np.stack([(dataset[int(start) + t][key].numpy().transpose(1, 2, 0) * 255).round()
                                 for t in (0, len(values) - 1)]).astype(np.uint8)
-                np.testing.assert_array_equal(got, values[[0, -1]], err_msg=f"{key}, episode {episode}")
+                error = np.abs(got.astype(np.float64) - values[[0, -1]])
+                assert error.mean() < 3 and error.max() < 40, (key, episode, error.mean(), error.max())
                 continue
             got = np.stack(columns[key][start: start + len(values)])
             np.testing.assert_allclose(got, values, rtol=0, atol=1e-6, err_msg=f"{key}, episode {episode}")
