@@ -83,7 +83,10 @@ def write_pusht(path: Path, ends: list[int] | None = None, state_dim: int = 5) -
     rng = _rng(2)
     steps = sum(LENGTHS)
     root = zarr.open_group(str(path), mode="w", zarr_format=2)
-    root.create_array("data/img", data=rng.uniform(0, 255, (steps, 96, 96, 3)).astype(np.float32))
+    # Smooth, different in each channel and step (video keeps them within a few levels; a swap or flip shows).
+    t, y, x = np.meshgrid(np.arange(steps), np.arange(96), np.arange(96), indexing="ij")
+    img = np.stack([2 * x + t, 2 * y + 10, 255 - 2 * x], axis=-1) + rng.uniform(-0.4, 0.4, (steps, 96, 96, 3))
+    root.create_array("data/img", data=np.clip(img, 0, 255).astype(np.float32))
     state = np.concatenate([rng.uniform(50, 450, (steps, 4)), rng.uniform(0, 2 * np.pi, (steps, 1))], axis=1)
     root.create_array("data/state", data=state[:, :state_dim].astype(np.float32))
     root.create_array("data/action", data=rng.uniform(0, 512, (steps, 2)).astype(np.float32))
@@ -220,6 +223,54 @@ def test_converted_dataset_loads_with_env_features(converted, fmt):
     assert dataset.num_episodes == len(LENGTHS) and list(dataset.meta.episodes["length"]) == LENGTHS
     assert episode_tasks(dataset) == tasks
     assert [int(dataset[i]["episode_index"]) for i in (0, LENGTHS[0] - 1, LENGTHS[0])] == [0, 0, 1]
+
+
+def released_values(fmt: str, source: Path) -> dict[str, list[np.ndarray]]:
+    """Per feature, each episode's values as the released files hold them (what the dataset must store)."""
+    if fmt == "vqbet-kitchen":  # time-major (T, N, ...)
+        observations, actions = (np.load(source / f"{name}_seq.npy") for name in ("observations", "actions"))
+        return {"observation.state": [observations[:n, e, :30] for e, n in enumerate(LENGTHS)],
+                "action": [actions[:n, e] for e, n in enumerate(LENGTHS)]}
+    if fmt == "minari-kitchen":  # T + 1 observations: robot qpos [:9], object qpos [18:39]; the last one dropped
+        with h5py.File(source / "data" / "main_data.hdf5") as handle:
+            episodes = [handle[f"episode_{e}"] for e in range(len(LENGTHS))]
+            return {"observation.state": [np.concatenate([g["observations/observation"][:-1, :9],
+                                                          g["observations/observation"][:-1, 18:39]], axis=1)
+                                          for g in episodes],
+                    "action": [g["actions"][:] for g in episodes]}
+    if fmt == "vqbet-ant":  # episode-major (N, T, ...); goal_save: 4 corners (8), then the 4 reached flags
+        state, goals, actions = (np.load(source / f"{name}_save.npy") for name in ("ob", "goal", "a"))
+        return {"observation.state": [state[e, :n] for e, n in enumerate(LENGTHS)],
+                "observation.environment_state": [goals[e, :n, 8:] for e, n in enumerate(LENGTHS)],
+                "action": [actions[e, :n] for e, n in enumerate(LENGTHS)]}
+    assert fmt == "pusht-zarr"
+    store = zarr.open_group(str(source), mode="r")
+    ends = np.asarray(store["meta/episode_ends"][:])
+    starts = np.concatenate([[0], ends[:-1]])
+    values = {"observation.state": store["data/state"][:, :2], "action": store["data/action"][:],
+              "observation.image": np.round(store["data/img"][:]).astype(np.uint8)}
+    return {key: [value[a:b] for a, b in zip(starts, ends, strict=True)] for key, value in values.items()}
+
+
+@pytest.mark.parametrize("fmt", ["vqbet-kitchen", "minari-kitchen", "vqbet-ant", "pusht-zarr"])
+def test_converted_values_are_the_released_ones(converted, fmt):
+    """Every frame of every episode holds the released file's values; PushT's images, stored as video, within a
+    few levels at the first and last frame of each episode."""
+    source, root = converted[fmt]
+    dataset = LeRobotDataset(f"local/{root.name}", root=root)
+    expected = released_values(fmt, source)
+    columns = dataset.hf_dataset.with_format("numpy")[:]
+    starts = np.concatenate([[0], np.cumsum(LENGTHS)[:-1]])
+    for key, episodes in expected.items():
+        for episode, (start, values) in enumerate(zip(starts, episodes, strict=True)):
+            if key == "observation.image":  # decoded frames (C, H, W) in [0, 1]
+                got = np.stack([(dataset[int(start) + t][key].numpy().transpose(1, 2, 0) * 255).round()
+                                for t in (0, len(values) - 1)]).astype(np.uint8)
+                error = np.abs(got.astype(np.float64) - values[[0, -1]])
+                assert error.mean() < 3 and error.max() < 40, (key, episode, error.mean(), error.max())
+                continue
+            got = np.stack(columns[key][start: start + len(values)])
+            np.testing.assert_allclose(got, values, rtol=0, atol=1e-6, err_msg=f"{key}, episode {episode}")
 
 
 def _quaternion_xyzw(axis_angle: np.ndarray) -> np.ndarray:
