@@ -163,9 +163,9 @@ def test_bad_generator_input_names_the_flag(overrides, message, tmp_path):
 def test_existing_root_is_kept(pusht_datasets):
     root = pusht_datasets["environment_state_agent_pos"]
     before = sorted(p.relative_to(root) for p in root.rglob("*"))
-    proc = run_cli("lerobot-quest-generate", "--env=pusht", "--obs_type=environment_state_agent_pos",
-                   "--episodes_per_task=1", f"--root={root}", "--repo_id=local/again", check=False)
-    assert proc.returncode != 0 and f"dataset root {root} already exists" in proc.stderr
+    with pytest.raises(FileExistsError, match=f"dataset root {root} already exists; pass --overwrite=true"):
+        generate(GenerateConfig(env="pusht", obs_type="environment_state_agent_pos", episodes_per_task=1, root=root,
+                                repo_id="local/again"))
     assert sorted(p.relative_to(root) for p in root.rglob("*")) == before
     assert LeRobotDataset("local/again", root=root).num_episodes == EPISODES
 
