@@ -176,8 +176,15 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], n_steps: int | None = None, **kwargs) -> Tensor:
-        """Sample a chunk (B, chunk_size, action_dim) from observations with a time axis; with `n_steps`, only its
-        first n_steps actions, predicting only the codes those depend on (the same actions, for less work)."""
+        """Sample a chunk (B, chunk_size, action_dim) from observations with a time axis, or from single frames
+        (B, ...), which fill the n_obs_steps window as after `reset()` (LeRobot's async policy server sends those);
+        with `n_steps`, only its first n_steps actions, predicting only the codes those depend on (the same
+        actions, for less work)."""
+        batch = dict(batch)
+        for key in self.observation_encoder.keys:
+            value = batch.get(key)
+            if isinstance(value, Tensor) and value.dim() == len(self.config.input_features[key].shape) + 1:
+                batch[key] = value.unsqueeze(1).expand(-1, self.config.n_obs_steps, *value.shape[1:])
         check_shapes(batch, self.config.input_features, self.observation_encoder.keys, lead=2)
         check_finite(batch, self.observation_encoder.keys)
         n_codes = None if n_steps is None else self.tokenizer.prefix_codes(n_steps)
