@@ -40,6 +40,25 @@ def check_finite_stats(stats: Mapping | None, keys: Iterable[str]) -> None:
                     f"dataset (or drop the episodes that hold them) and recompute its statistics")
 
 
+class MissingFeatureError(KeyError):
+    """A KeyError whose message prints as written (KeyError's own str() is the repr of its argument)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
+
+
+def check_present(batch: Mapping, keys: Iterable[str], policy: str) -> None:
+    """Refuse a batch that lacks an input the policy was built on, naming it and the observations it got: a robot
+    or env whose features differ from the training data's (LeRobot files a robot's cameras as
+    `observation.images.<name>`; `--rename_map` maps them onto the policy's keys)."""
+    missing = [k for k in keys if k not in batch]
+    if missing:
+        given = sorted(k for k in batch if k.startswith("observation"))
+        raise MissingFeatureError(f"{policy} is missing input feature(s) {missing}: it was trained on {list(keys)}, the "
+                       f"observation has {given}. Give it the features it was trained on (rename a camera with "
+                       f"--rename_map='{{\"observation.images.<name>\": \"{missing[0]}\"}}' if that is the one)")
+
+
 def with_time_axis(batch: dict[str, Tensor], features: Mapping, n_obs_steps: int) -> dict[str, Tensor]:
     """A training batch with every observation as (B, n_obs_steps, *shape). LeRobot's dataset returns a
     single-frame query of a video feature without its time axis ((B, C, H, W)), and its other features with it

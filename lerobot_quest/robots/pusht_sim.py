@@ -82,7 +82,7 @@ class PushTSim(Robot):
         low, high = self.env.action_space.low, self.env.action_space.high
         self._bounds = {axis: (float(low[i]), float(high[i])) for i, axis in enumerate(AXES)}
         self._start_episode()
-        logger.info(f"{self} connected: gym-pusht ({self.config.obs_type}), {self.fps} Hz, "
+        logger.info(f"{self.name} connected: gym-pusht ({self.config.obs_type}), {self.fps} Hz, "
                     f"episodes of at most {self.config.episode_length} steps from seed {self.config.seed}")
 
     @property
@@ -90,7 +90,7 @@ class PushTSim(Robot):
         return True
 
     def calibrate(self) -> None:
-        logger.info(f"{self} is a simulator: nothing to calibrate")
+        logger.info(f"{self.name} is a simulator: nothing to calibrate")
 
     def configure(self) -> None:
         """Nothing to configure: the simulator is built on connect."""
@@ -118,12 +118,17 @@ class PushTSim(Robot):
                   "steps": self._steps, "sum_reward": self._reward, "max_coverage": self._coverage,
                   "control_hz": rate}
         self.episodes.append(result)
-        logger.info(f"{self} episode {result['episode']} (seed {self._seed}) ended by {ended} after "
+        logger.info(f"{self.name} episode {result['episode']} (seed {self._seed}) ended by {ended} after "
                     f"{self._steps} steps: success={self._success}, max coverage {self._coverage:.3f}")
         if self.config.results_path is not None:
             self.config.results_path.parent.mkdir(parents=True, exist_ok=True)
             with open(self.config.results_path, "a") as f:
                 f.write(json.dumps(result) + "\n")
+
+    @property
+    def steps(self) -> int:
+        """Steps of the current episode so far."""
+        return self._steps
 
     @property
     def success_rate(self) -> float | None:

@@ -14,7 +14,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.policies.utils import populate_queues
 from torch import Tensor, nn
 
-from lerobot_quest.modules.features import ACTION_KEY, check_finite, check_shapes
+from lerobot_quest.modules.features import ACTION_KEY, check_finite, check_present, check_shapes
 from lerobot_quest.modules.observation import ObservationEncoder
 from lerobot_quest.modules.task import TaskEmbedding, TextTaskEncoder
 from lerobot_quest.modules.transformer import KVCaches, Transformer, sinusoidal_positions
@@ -180,6 +180,7 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
         (B, ...), which fill the n_obs_steps window as after `reset()` (LeRobot's async policy server sends those);
         with `n_steps`, only its first n_steps actions, predicting only the codes those depend on (the same
         actions, for less work)."""
+        check_present(batch, self.observation_encoder.keys, "quest")
         batch = dict(batch)
         for key in self.observation_encoder.keys:
             value = batch.get(key)
@@ -194,9 +195,7 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """One action (B, action_dim); replans every `n_action_steps` calls."""
-        missing = [k for k in self.observation_encoder.keys if k not in batch]
-        if missing:
-            raise KeyError(f"select_action is missing observation feature(s) {missing}")
+        check_present(batch, self.observation_encoder.keys, "quest")
         populate_queues(self._queues, batch)
         if not self._action_queue:
             stacked = {key: torch.stack(list(queue), dim=1) for key, queue in self._queues.items()}

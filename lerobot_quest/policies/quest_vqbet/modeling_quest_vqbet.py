@@ -51,7 +51,7 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
-from lerobot_quest.modules.features import ACTION_KEY, ENV_STATE_KEY, STATE_KEY, check_finite
+from lerobot_quest.modules.features import ACTION_KEY, ENV_STATE_KEY, STATE_KEY, check_finite, check_present
 from lerobot_quest.modules.observation import ObservationEncoder
 from lerobot_quest.modules.transformer import Transformer
 from lerobot_quest.policies.quest_vqbet.configuration_quest_vqbet import QuestVQBeTConfig
@@ -190,9 +190,7 @@ class QuestVQBeTPolicy(TwoStageMixin, PreTrainedPolicy):
     def _check_inputs(self, batch: dict[str, Tensor], time_axis: bool) -> None:
         """Refuse missing keys and wrong shapes, naming the key (shapes after the batch and time axes)."""
         keys = self.observation_encoder.keys + self.goal_keys
-        missing = [k for k in keys if k not in batch]
-        if missing:
-            raise KeyError(f"quest_vqbet is missing input feature(s) {missing} (it was built for {keys})")
+        check_present(batch, keys, "quest_vqbet")
         for key in keys:
             expected, value = tuple(self.config.input_features[key].shape), batch[key]
             if key in self.goal_keys:  # goals may come with or without the observation time axis
