@@ -313,7 +313,7 @@ def test_recorded_rollouts_load_with_the_robot_s_features(recorded, recorded_pol
     assert tuple(features["observation.images.top"]["shape"]) == (96, 96, 3)
     frame = dataset[0]
     assert frame["observation.images.top"].shape == (3, 96, 96) and frame["task"] == PUSHT_TASK
-    actions = dataset.hf_dataset.with_format("numpy")["action"]
+    actions = dataset.hf_dataset.with_format("numpy")[:]["action"]
     assert ((actions >= 0) & (actions <= 512)).all()  # the actions the robot executed
     for policy in recorded_policies.values():  # lerobot-train trained both policies on it
         config = json.loads((policy / "config.json").read_text())

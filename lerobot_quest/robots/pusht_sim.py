@@ -108,14 +108,15 @@ class PushTSim(Robot):
     def _start_episode(self) -> None:
         self._seed = self.config.seed + len(self.episodes)
         self._obs, _ = self.env.reset(seed=self._seed)
-        self._steps, self._reward, self._coverage, self._success = 0, 0.0, 0.0, False
+        self._steps, self._reward, self._max_reward, self._coverage, self._success = 0, 0.0, 0.0, 0.0, False
         self._step_times: list[float] = []
 
     def _end_episode(self, ended: str) -> None:
         times = self._step_times
         rate = (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 and times[-1] > times[0] else None
         result = {"episode": len(self.episodes), "seed": self._seed, "ended": ended, "success": self._success,
-                  "steps": self._steps, "sum_reward": self._reward, "max_coverage": self._coverage,
+                  "steps": self._steps, "sum_reward": self._reward, "max_reward": self._max_reward,
+                  "max_coverage": self._coverage,
                   "control_hz": rate}
         self.episodes.append(result)
         logger.info(f"{self.name} episode {result['episode']} (seed {self._seed}) ended by {ended} after "
@@ -171,6 +172,7 @@ class PushTSim(Robot):
         self._step_times.append(time.perf_counter())
         self._steps += 1
         self._reward += float(reward)
+        self._max_reward = max(self._max_reward, float(reward))
         self._coverage = max(self._coverage, float(info["coverage"]))
         self._success = bool(info["is_success"])
         if terminated or truncated:
