@@ -21,7 +21,7 @@ import torch
 from lerobot.robots.config import RobotConfig
 from lerobot.robots.utils import make_robot_from_config
 from lerobot.utils.errors import DeviceNotConnectedError
-from tests.conftest import TINY_QUEST, TINY_VQBET, run_cli, tiny_fsq, train
+from tests.conftest import TINY_QUEST, TINY_VQBET, run_cli, tiny_fsq, tiny_rvq, train
 
 from lerobot_quest.data.pusht import TRAIN_SEED_OFFSET, PushTExpert, Tee
 from lerobot_quest.envs.pusht import PUSHT_TASK, make_pusht_env, pusht_features
@@ -226,6 +226,23 @@ def test_quest_predicts_a_chunk_from_single_frames_as_from_a_window():
         policy.predict_action_chunk({"observation.images.top": torch.rand(3, 3, 96, 96)})
 
 
+def test_lerobot_s_rtc_backend_does_not_take_our_policies():
+    """`lerobot-rollout --inference.type=rtc` refuses a policy for which LeRobot's supports_rtc_inference is false:
+    RTC guides a flow-matching denoiser, and ours sample discrete codes (the README's answer)."""
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.rollout.inference.rtc import supports_rtc_inference
+
+    from lerobot_quest.policies.quest import QuestConfig
+    from lerobot_quest.policies.quest.modeling_quest import QuestPolicy
+    from lerobot_quest.policies.quest_vqbet import QuestVQBeTConfig
+    from lerobot_quest.policies.quest_vqbet.modeling_quest_vqbet import QuestVQBeTPolicy
+
+    features = dict(input_features={"observation.state": PolicyFeature(FeatureType.STATE, (2,))},
+                    output_features={"action": PolicyFeature(FeatureType.ACTION, (2,))}, device="cpu")
+    assert not supports_rtc_inference(QuestPolicy(QuestConfig(**features, tokenizer=tiny_fsq(), task_encoder="none")))
+    assert not supports_rtc_inference(QuestVQBeTPolicy(QuestVQBeTConfig(**features, tokenizer=tiny_rvq())))
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -267,8 +284,6 @@ def test_lerobot_rollout_runs_a_trained_quest_on_pusht_sim(pusht_policy, tmp_pat
     # A robot without the camera (keypoints in observation.state): the policy names what it lacks.
     ((RENAME, "--robot.obs_type=environment_state_agent_pos"),
      r"quest is missing input feature\(s\) \['observation.image'\]"),
-    # LeRobot's real-time chunking is for flow-matching policies that declare it.
-    ((RENAME, "--inference.type=rtc"), "RTC inference is not supported by policy type 'quest'"),
 ])
 def test_a_policy_that_does_not_fit_the_robot_is_refused_by_name(pusht_policy, tmp_path, args, message):
     import re
