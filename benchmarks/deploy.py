@@ -168,16 +168,21 @@ def main() -> None:
     parser.add_argument("--async-seconds", type=float, default=30.0)
     parser.add_argument("--work", type=Path, default=Path("outputs/bench_deploy"))
     parser.add_argument("--skip-success", action="store_true")
+    parser.add_argument("--skip-async", action="store_true")
+    parser.add_argument("--record-policy", type=Path, default=None,
+                        help="the policy whose pusht_sim rollouts train the async models (default: --policy)")
     args = parser.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     report: dict = {"policy": str(args.policy), "episodes": args.episodes, "seed": SEED}
     if not args.skip_success:
         report["lerobot_eval"] = lerobot_eval(args.policy, args.episodes, args.work)
         report["lerobot_rollout"] = lerobot_rollout(args.policy, args.episodes, args.rollout_fps, args.work)
-    policies = record_and_train(args.policy, args.work)
-    # quest replans every n_action_steps = 4 of its preset; quest_vqbet's chunk is 5.
-    report["async"] = {name: async_inference(name, path, args.async_seconds, {"quest": 16, "quest_vqbet": 5}[name],
-                                             args.work) for name, path in policies.items()}
+    if not args.skip_async:
+        policies = record_and_train(args.record_policy or args.policy, args.work)
+        # The presets' chunks: quest 16 (it replans every 4 in lerobot-rollout), quest_vqbet 5.
+        report["async"] = {name: async_inference(name, path, args.async_seconds,
+                                                 {"quest": 16, "quest_vqbet": 5}[name], args.work)
+                           for name, path in policies.items()}
     (args.work / "deploy.json").write_text(json.dumps(report, indent=2))
     print(json.dumps(report, indent=2))
     if "lerobot_eval" in report:
@@ -185,6 +190,8 @@ def main() -> None:
         for path in ("lerobot_eval", "lerobot_rollout"):
             r = report[path]
             print(f"| {path} | {args.episodes} | {100 * r['success']:.0f} % | {r['max_reward']:.3f} |")
+    if "async" not in report:
+        return
     print("\n| policy | chunks | actions executed | latency median (ms) | p90 (ms) | control rate (Hz) |\n"
           "|---|---|---|---|---|---|")
     for name, r in report["async"].items():
