@@ -53,7 +53,8 @@ def lerobot_eval(policy: Path, n: int, work: Path) -> dict:
         f"--eval.n_episodes={n}", f"--eval.batch_size={min(n, 10)}", "--eval.use_async_envs=false", f"--seed={SEED}",
         f"--output_dir={out}", log=work / "eval.log")
     overall = json.loads((out / "eval_info.json").read_text())["overall"]
-    return {"success": overall["pc_success"] / 100, "max_reward": overall["avg_max_reward"]}
+    return {"success": overall["pc_success"] / 100, "max_reward": overall["avg_max_reward"],
+            "sum_reward": overall["avg_sum_reward"]}
 
 
 def lerobot_rollout(policy: Path, n: int, fps: float, work: Path) -> dict:
@@ -77,6 +78,7 @@ def lerobot_rollout(policy: Path, n: int, fps: float, work: Path) -> dict:
     done = [e for e in episodes(results) if e["ended"] != "disconnect"][:n]
     return {"success": statistics.mean(e["success"] for e in done),
             "max_reward": statistics.mean(e["max_reward"] for e in done),
+            "sum_reward": statistics.mean(e["sum_reward"] for e in done),
             "control_hz": statistics.median(e["control_hz"] for e in done), "wall_s": wall}
 
 
@@ -186,10 +188,11 @@ def main() -> None:
     (args.work / "deploy.json").write_text(json.dumps(report, indent=2))
     print(json.dumps(report, indent=2))
     if "lerobot_eval" in report:
-        print("\n| path | episodes | success | mean max reward |\n|---|---|---|---|")
+        print("\n| path | episodes | success | mean max reward | mean sum of rewards |\n|---|---|---|---|---|")
         for path in ("lerobot_eval", "lerobot_rollout"):
             r = report[path]
-            print(f"| {path} | {args.episodes} | {100 * r['success']:.0f} % | {r['max_reward']:.3f} |")
+            print(f"| {path} | {args.episodes} | {100 * r['success']:.0f} % | {r['max_reward']:.3f} | "
+                  f"{r['sum_reward']:.2f} |")
     if "async" not in report:
         return
     print("\n| policy | chunks | actions executed | latency median (ms) | p90 (ms) | control rate (Hz) |\n"
