@@ -174,7 +174,11 @@ def main() -> None:
     parser.add_argument("--record-policy", type=Path, default=None,
                         help="the policy whose pusht_sim rollouts train the async models (default: --policy)")
     args = parser.parse_args()
+    args.work = args.work.resolve()
+    args.policy = args.policy.resolve()
+    args.record_policy = args.record_policy.resolve() if args.record_policy else None
     args.work.mkdir(parents=True, exist_ok=True)
+    os.chdir(args.work)  # LeRobot's async modules write their logs/ into the working directory
     report: dict = {"policy": str(args.policy), "episodes": args.episodes, "seed": SEED}
     if not args.skip_success:
         report["lerobot_eval"] = lerobot_eval(args.policy, args.episodes, args.work)

@@ -154,9 +154,10 @@ def test_bad_config_and_calibration(tmp_path, caplog):
 # ---- LeRobot's async policy server -------------------------------------------------------------------------
 
 
-def test_lerobot_s_server_module_sees_the_plugin_policy_types():
+def test_lerobot_s_server_module_sees_the_plugin_policy_types(tmp_path, monkeypatch):
     """The one seam: LeRobot's policy server checks its SUPPORTED_POLICIES list; our entry point extends that
     list object, which the server module imported."""
+    monkeypatch.chdir(tmp_path)  # importing LeRobot's async modules creates logs/ in the working directory
     from lerobot.async_inference import policy_server
 
     from lerobot_quest.policy_server import admit_plugin_policies, plugin_policy_types
@@ -172,6 +173,7 @@ def test_lerobot_s_server_module_sees_the_plugin_policy_types():
 def test_server_refuses_an_unregistered_policy_type_naming_the_registered_ones(tmp_path, monkeypatch, capfd):
     """LeRobot's own RobotClient (on pusht_sim) asks LeRobot's PolicyServer, with our types admitted, for a type
     nobody registered, over gRPC on 127.0.0.1: the client cannot start and is told the type and the list."""
+    monkeypatch.chdir(tmp_path)  # LeRobot's async loggers write logs/ into the working directory
     import grpc
     from lerobot.async_inference.configs import PolicyServerConfig, RobotClientConfig
     from lerobot.async_inference.policy_server import PolicyServer
@@ -182,7 +184,6 @@ def test_server_refuses_an_unregistered_policy_type_naming_the_registered_ones(t
 
     admit_plugin_policies()
     port = free_port()
-    monkeypatch.chdir(tmp_path)  # LeRobot's async loggers write logs/ into the working directory
     server = grpc.server(futures.ThreadPoolExecutor(max_workers=4))
     services_pb2_grpc.add_AsyncInferenceServicer_to_server(PolicyServer(PolicyServerConfig(host="127.0.0.1",
                                                                                            port=port)), server)
