@@ -14,7 +14,7 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.policies.utils import populate_queues
 from torch import Tensor, nn
 
-from lerobot_quest.modules.features import ACTION_KEY, check_finite, check_shapes
+from lerobot_quest.modules.features import ACTION_KEY, check_finite, check_present, check_shapes
 from lerobot_quest.modules.observation import ObservationEncoder
 from lerobot_quest.modules.task import TaskEmbedding, TextTaskEncoder
 from lerobot_quest.modules.transformer import KVCaches, Transformer, sinusoidal_positions
@@ -183,8 +183,16 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Tensor], n_steps: int | None = None, **kwargs) -> Tensor:
-        """Sample a chunk (B, chunk_size, action_dim) from observations with a time axis; with `n_steps`, only its
-        first n_steps actions, predicting only the codes those depend on (the same actions, for less work)."""
+        """Sample a chunk (B, chunk_size, action_dim) from observations with a time axis, or from single frames
+        (B, ...), which fill the n_obs_steps window as after `reset()` (LeRobot's async policy server sends those);
+        with `n_steps`, only its first n_steps actions, predicting only the codes those depend on (the same
+        actions, for less work)."""
+        check_present(batch, self.observation_encoder.keys, "quest")
+        batch = dict(batch)
+        for key in self.observation_encoder.keys:
+            value = batch.get(key)
+            if isinstance(value, Tensor) and value.dim() == len(self.config.input_features[key].shape) + 1:
+                batch[key] = value.unsqueeze(1).expand(-1, self.config.n_obs_steps, *value.shape[1:])
         check_shapes(batch, self.config.input_features, self.observation_encoder.keys, lead=2)
         check_finite(batch, self.observation_encoder.keys)
         n_codes = None if n_steps is None else self.tokenizer.prefix_codes(n_steps)
@@ -194,9 +202,7 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """One action (B, action_dim); replans every `n_action_steps` calls."""
-        missing = [k for k in self.observation_encoder.keys if k not in batch]
-        if missing:
-            raise KeyError(f"select_action is missing observation feature(s) {missing}")
+        check_present(batch, self.observation_encoder.keys, "quest")
         populate_queues(self._queues, batch)
         if not self._action_queue:
             stacked = {key: torch.stack(list(queue), dim=1) for key, queue in self._queues.items()}
