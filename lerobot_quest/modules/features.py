@@ -54,9 +54,10 @@ def check_present(batch: Mapping, keys: Iterable[str], policy: str) -> None:
     missing = [k for k in keys if k not in batch]
     if missing:
         given = sorted(k for k in batch if k.startswith("observation"))
-        raise MissingFeatureError(f"{policy} is missing input feature(s) {missing}: it was trained on {list(keys)}, the "
-                       f"observation has {given}. Give it the features it was trained on (rename a camera with "
-                       f"--rename_map='{{\"observation.images.<name>\": \"{missing[0]}\"}}' if that is the one)")
+        raise MissingFeatureError(
+            f"{policy} is missing input feature(s) {missing}: it was trained on {list(keys)}, the observation has "
+            f"{given}. Give it the features it was trained on (rename a camera with "
+            f"--rename_map='{{\"observation.images.<name>\": \"{missing[0]}\"}}' if that is the one)")
 
 
 def with_time_axis(batch: dict[str, Tensor], features: Mapping, n_obs_steps: int) -> dict[str, Tensor]:
