@@ -14,7 +14,7 @@ and sits it out) and "image" (`pixels_agent_pos`: 96x96 camera + agent position)
 for the budget on 2 cores gets `max_epochs[peer]` (its epochs are printed beside its numbers).
 
     .venv/bin/python benchmarks/pusht.py                     # quick: 100 demos, 2 + 8 epochs, both settings
-    .venv/bin/python benchmarks/pusht.py --medium --work-dir=/tmp/bench_pusht   # state, ~3 h in the background
+    .venv/bin/python benchmarks/pusht.py --medium --work-dir=/tmp/bench_pusht   # state, ~4 h in the background
     .venv/bin/python benchmarks/pusht.py --settings state --peers quest quest_vqbet   # a part of a run
 
 A kept `--work-dir` reuses finished recordings, runs and evaluations, so a run can be split over processes or
@@ -76,9 +76,10 @@ class Mode:
 MODES = {
     "quick": Mode(demos=100, noise=0.05, tokenizer_epochs=2, prior_epochs=8, batch_size=64, episodes=50,
                   curve_every=5),
-    # The largest budget the 2 cores fit in about 3 hours: the four state peers at 5 + 30 epochs (quick's 10 epochs
-    # leave every peer far from solving PushT). Image PushT costs 5-10x more per epoch on a CPU: `--settings image`
-    # runs it at the same epochs (many hours), `--max-image-epochs N` caps LeRobot's slower image peers.
+    # The largest budget the 2 cores fit in a long background run (~4 h): the four state peers at 5 + 30 epochs
+    # (quick's 10 epochs leave every peer far from solving PushT). Image PushT costs 5-10x more per epoch on a CPU:
+    # `--settings image` runs it at the same epochs (many hours), `--max-image-epochs N` caps LeRobot's slower
+    # image peers.
     "medium": Mode(demos=100, noise=0.05, tokenizer_epochs=5, prior_epochs=30, batch_size=64, episodes=50,
                    curve_every=5, settings=("state",), num_workers=1),
 }
