@@ -361,15 +361,25 @@ def test_async_round_trip_executes_action_chunks_of_both_policies(recorded_polic
             try:
                 wait_for(lambda: results.is_file() and results.read_text().strip(), client, 120)
             finally:
-                client.send_signal(signal.SIGINT)
-                client.wait(timeout=60)
+                stop(client, signal.SIGINT)
             first = json.loads(results.read_text().splitlines()[0])
             assert first["ended"] == "timeout" and first["steps"] == 4, first
             assert f"Policy type: {name}" in server_log.read_text()
         assert server_log.read_text().count("Action chunk #") >= 2
     finally:
-        server.terminate()
-        server.wait(timeout=60)
+        stop(server, signal.SIGTERM)
+
+
+def stop(process: subprocess.Popen, sig: int) -> None:
+    """`sig`, then a kill if it has not exited within 30 s: LeRobot's robot_client does not always stop on SIGINT
+    (seen once under load in the full suite, after its episodes were written), and the test has already read what
+    it checks."""
+    process.send_signal(sig)
+    try:
+        process.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait(timeout=30)
 
 
 def wait_for(condition, process: subprocess.Popen, timeout: float) -> None:
