@@ -48,10 +48,14 @@ def _to_world(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
     return points @ _rotation(pose[2]).T + pose[:2]
 
 
-def _segment_point_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+def _closest_point(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The point of segment a-b nearest to p."""
     ab = b - a
-    t = np.clip(np.dot(p - a, ab) / np.dot(ab, ab), 0.0, 1.0)
-    return float(np.linalg.norm(p - (a + t * ab)))
+    return a + np.clip(np.dot(p - a, ab) / np.dot(ab, ab), 0.0, 1.0) * ab
+
+
+def _segment_point_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.linalg.norm(p - _closest_point(p, a, b)))
 
 
 def _segments_distance(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
@@ -290,8 +294,7 @@ class PushTExpert:
         q = np.asarray(point, float)
         for _ in range(10):
             distance, closest = min(((np.linalg.norm(q - c), c) for c in
-                                     (a + np.clip(np.dot(q - a, b - a) / np.dot(b - a, b - a), 0, 1) * (b - a)
-                                      for a, b in _edges(outline))), key=lambda dc: dc[0])
+                                     (_closest_point(q, a, b) for a, b in _edges(outline))), key=lambda dc: dc[0])
             inside = _inside(q, outline)
             if distance >= CLEARANCE - 1.0 and not inside:
                 break
