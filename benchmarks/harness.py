@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import importlib.metadata
 import json
 import os
@@ -20,6 +21,7 @@ import subprocess
 import sys
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -165,6 +167,23 @@ def record(settings: dict, root: Path) -> tuple[Path, str | None]:
     expert = str(report) if report.attempts else None
     marker.write_text(json.dumps({"settings": settings, "expert": expert}))
     return root, expert
+
+
+def cached_json(path: Path, compute: Callable[[], dict]) -> dict:
+    """`compute()`, kept as JSON at `path` (an evaluation beside its checkpoint): a kept `--work-dir` reuses it.
+    The file is written whole or not at all, so an interrupted run never leaves a half-written result."""
+    if path.is_file():
+        return json.loads(path.read_text())
+    result = compute()
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text(json.dumps(result, indent=2))
+    partial.replace(path)
+    return result
+
+
+def digest(settings: dict) -> str:
+    """A short name for a set of settings (the cache files of evaluations with many tasks)."""
+    return hashlib.sha1(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:12]
 
 
 def video_backend() -> str:

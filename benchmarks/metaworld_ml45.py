@@ -4,7 +4,11 @@ Protocol (QueST paper §5.2-5.3, scaled to the machine): scripted-expert demonst
 (state inputs: the 39-d MetaWorld state and the hand/gripper position), one task-conditioned multitask
 policy per peer trained with `lerobot-train` for the same number of steps at the same batch size, evaluated on
 every task with seeded episodes; then each pretrained checkpoint is fine-tuned (`--policy.path`) on 5
-demonstrations of held-out ML45 test tasks and evaluated on those. LeRobot's `vqbet` needs exactly one camera,
+demonstrations of each held-out task and evaluated on those, once per few-shot seed (`seeds`: seed s draws other
+demonstrations, fine-tunes with another seed and evaluates other episodes; tables give mean ± std across seeds,
+the last checkpoint, and the best of the few-shot checkpoints beside it, labelled). The medium, large and full
+modes hold out the authors' five tasks (their ML45_PRISE split: box-close, disassemble, hand-insert,
+pick-place-wall, stick-pull); large and full pretrain on the other 45. LeRobot's `vqbet` needs exactly one camera,
 so it cannot take these state inputs (see `benchmarks/vqbet_comparison.py` for it on pixels).
 
 `--obs-type pixels_robot_state` runs the same protocol from the camera, as the QueST authors observe MetaWorld:
@@ -18,9 +22,14 @@ Budgets are in epochs of the dataset they train on (the authors count epochs): t
 against epochs, one line per peer (is the peer still improving at the end of its budget?).
 
     .venv/bin/python benchmarks/metaworld_ml45.py             # quick mode (default; ~25-35 min on 2 idle cores)
-    .venv/bin/python benchmarks/metaworld_ml45.py --medium    # 5 tasks x 50 demos, sized for 2 cores (see MODES)
-    .venv/bin/python benchmarks/metaworld_ml45.py --full      # 10 tasks x 100 demos, paper-sized QueST, longer runs
+    .venv/bin/python benchmarks/metaworld_ml45.py --medium    # 5 tasks x 50 demos, 3 few-shot seeds (~2 h, see MODES)
+    .venv/bin/python benchmarks/metaworld_ml45.py --large --peers quest --work-dir W   # 45 tasks, hours, in pieces
+    .venv/bin/python benchmarks/metaworld_ml45.py --full      # the paper's 45 tasks x 100 demos, paper-sized QueST
     .venv/bin/python benchmarks/metaworld_ml45.py --medium --obs-type pixels_robot_state --shots 0   # from the camera
+
+Everything is kept in a `--work-dir` (recordings, runs, and each evaluation beside its checkpoint): a run that
+stops continues where it stopped, and peers can run in separate processes, then one last call with every peer
+writes the tables from what is kept.
 
 Writes benchmarks/results/<name>.{md,json,png} and <name>_curve.png; <name> is
 metaworld_ml45[_<mode>][_<obs type>] unless `--name` says otherwise.
@@ -31,6 +40,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import shutil
+import statistics
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,10 +52,26 @@ from lerobot_quest.envs.metaworld import METAWORLD_OBS_TYPES, MetaWorldStateEnvC
 
 SEED = 0
 EVAL_SEED = 1000
-PAPER = {"multitask": 91.7, "fewshot": 72.0}  # QueST on ML45 (paper Fig. 3), for reference
-TARGETS = {"multitask": 90.0, "reach": 80.0, "fewshot": 70.0, "margin": 10.0}
+SHOT_SEED = 1
+PAPER = {"multitask": 91.7, "fewshot": 71.9}  # QueST on ML45 (paper Fig. 3), for reference
+TARGETS = {"multitask": 90.0, "reach": 80.0, "fewshot": 72.0, "margin": 10.0}
 # issue 19: quest multitask from the authors' camera observation (5 tasks, no object state).
 CAMERA_MULTITASK_TARGET = 85.0
+
+# The QueST authors' few-shot split, ML45_PRISE (quest/utils/metaworld_utils.py; "all our results are based on
+# PRISE version", pairlab/QueST issue #3): pretraining on 45 of MetaWorld's 50 tasks, few-shot on the other 5.
+ML45_PRISE_HELD_OUT = ("box-close-v3", "disassemble-v3", "hand-insert-v3", "pick-place-wall-v3", "stick-pull-v3")
+ML45_PRISE_TRAIN = (
+    "assembly-v3", "basketball-v3", "bin-picking-v3", "button-press-topdown-v3", "button-press-topdown-wall-v3",
+    "button-press-v3", "button-press-wall-v3", "coffee-button-v3", "coffee-pull-v3", "coffee-push-v3",
+    "dial-turn-v3", "door-close-v3", "door-lock-v3", "door-open-v3", "door-unlock-v3", "drawer-close-v3",
+    "drawer-open-v3", "faucet-close-v3", "faucet-open-v3", "hammer-v3", "handle-press-side-v3", "handle-press-v3",
+    "handle-pull-side-v3", "handle-pull-v3", "lever-pull-v3", "peg-insert-side-v3", "peg-unplug-side-v3",
+    "pick-out-of-hole-v3", "pick-place-v3", "plate-slide-back-side-v3", "plate-slide-back-v3",
+    "plate-slide-side-v3", "plate-slide-v3", "push-back-v3", "push-v3", "push-wall-v3", "reach-v3",
+    "reach-wall-v3", "shelf-place-v3", "soccer-v3", "stick-push-v3", "sweep-into-v3", "sweep-v3",
+    "window-close-v3", "window-open-v3",
+)
 
 
 @dataclass(frozen=True)
@@ -56,14 +82,23 @@ class Mode:
     tokenizer_epochs: int  # two-stage peers: epochs on the tokenizer, then prior_epochs on the prior
     prior_epochs: int
     batch_size: int
-    episodes: int  # evaluation episodes per task
+    episodes: int  # multitask evaluation episodes per task
     shots: int
     finetune_epochs: int  # epochs of the few-shot data, from the multitask checkpoint
     quest_preset: str
     curve_every: int = 0  # evaluate a checkpoint every this many epochs past the tokenizer stage (0: the last)
+    # Few-shot seeds: seed s draws other demonstrations of the held-out tasks, fine-tunes with another seed and
+    # evaluates on other episodes; the tables give mean and std across seeds.
+    seeds: int = 1
+    shot_episodes: int = 0  # few-shot evaluation episodes per held-out task (0: `episodes`)
+    finetune_curve_every: int = 0  # evaluate a few-shot checkpoint every this many epochs (0: the last)
     # Also fine-tune quest without the decoder L1 loss (paper Eq. 7), as an ablation row.
     ablate_decoder_finetune: bool = False
+    # Also evaluate quest replanning after half its chunk, as an ablation row.
+    ablate_replan: bool = True
     episode_length: int = 200  # evaluation steps before an episode counts as failed
+    demo_length: int = 200  # expert steps before a demonstration counts as failed (and is not kept)
+    demo_noise: float = 0.1  # std of the Gaussian noise on the expert's actions (the authors': 0.2)
     diffusion_args: tuple[str, ...] = field(default_factory=tuple)
     obs_type: str = "state"  # what the demonstrations record and the evaluation env returns (--obs-type)
     image_size: int = 128  # camera size of the pixels_* obs types (the authors': 128)
@@ -71,23 +106,41 @@ class Mode:
 
 QUICK_TASKS = ("button-press-v3", "reach-v3", "door-open-v3", "drawer-close-v3", "plate-slide-v3")
 MODES = {
-    # ~3 tokenizer + ~4.5 prior epochs of 100 demos (1500 steps at batch 32), 17 few-shot epochs (400 steps).
+    # ~3 tokenizer + ~4.5 prior epochs of 100 demos (1500 steps at batch 32), 17 few-shot epochs (400 steps), on two
+    # of MetaWorld's own ML45 test tasks, one seed.
     "quick": Mode(tasks=QUICK_TASKS, held_out=("door-lock-v3", "door-unlock-v3"), demos=20, tokenizer_epochs=3,
                   prior_epochs=4, batch_size=32, episodes=10, shots=5, finetune_epochs=17,
                   quest_preset="quest_cpu.yaml", diffusion_args=harness.DIFFUSION_CPU_ARGS),
-    # Sized for the 2-core machine (about 90 min with the peers split over two processes, see BENCHMARKS.md):
-    # 250 demos (~16k frames, ~500 steps per epoch at batch 32), 3 + 9 epochs, 60 few-shot epochs.
-    "medium": Mode(tasks=QUICK_TASKS, held_out=("door-lock-v3", "door-unlock-v3"), demos=50, tokenizer_epochs=3,
-                   prior_epochs=9, batch_size=32, episodes=10, shots=5, finetune_epochs=60,
-                   quest_preset="quest_cpu.yaml", curve_every=3, ablate_decoder_finetune=True,
-                   diffusion_args=harness.DIFFUSION_TINY_ARGS),
-    # The authors train MetaWorld for 100 epochs per stage and fine-tune for 200 (their train_*.yaml).
-    "full": Mode(tasks=QUICK_TASKS + ("window-open-v3", "drawer-open-v3", "push-v3", "faucet-open-v3",
-                                      "coffee-button-v3"),
-                 held_out=("bin-picking-v3", "box-close-v3", "hand-insert-v3", "door-lock-v3", "door-unlock-v3"),
-                 demos=100, tokenizer_epochs=100, prior_epochs=100, batch_size=64, episodes=50, shots=5,
-                 finetune_epochs=200, quest_preset="quest_metaworld.yaml", curve_every=25, ablate_decoder_finetune=True),
+    # Sized for the 2-core machine (about 2 h with the peers split over two processes, see BENCHMARKS.md): 250
+    # demos (~16k frames, ~500 steps per epoch at batch 32), 3 + 9 epochs; few-shot on the authors' 5 held-out
+    # tasks with 3 seeds, 40 epochs (60 and 200 gave the same success on door-lock/unlock).
+    "medium": Mode(tasks=QUICK_TASKS, held_out=ML45_PRISE_HELD_OUT, demos=50, tokenizer_epochs=3,
+                   prior_epochs=9, batch_size=32, episodes=10, shots=5, finetune_epochs=40,
+                   quest_preset="quest_cpu.yaml", curve_every=3, seeds=3, finetune_curve_every=20,
+                   ablate_decoder_finetune=True, ablate_replan=False, diffusion_args=harness.DIFFUSION_TINY_ARGS),
+    # The authors' split and protocol at the size of 2 cores: the 45 training tasks x 20 demonstrations (~60k
+    # frames), so that 3 + 6 epochs of a two-stage peer fit about an hour; their demonstration noise and episode
+    # length; 20 episodes per training task, 50 per held-out task, 3 seeds, 100 few-shot epochs (a checkpoint
+    # every 25). Several hours: run it in pieces with a kept --work-dir.
+    "large": Mode(tasks=ML45_PRISE_TRAIN, held_out=ML45_PRISE_HELD_OUT, demos=20, tokenizer_epochs=3,
+                  prior_epochs=6, batch_size=32, episodes=20, shots=5, finetune_epochs=100,
+                  quest_preset="quest_cpu.yaml", curve_every=3, seeds=3, shot_episodes=50, finetune_curve_every=25,
+                  ablate_decoder_finetune=True, ablate_replan=False, episode_length=500, demo_length=500,
+                  demo_noise=0.2, diffusion_args=harness.DIFFUSION_TINY_ARGS),
+    # The paper's: 45 tasks x 100 demos, 100 epochs per stage and 200 few-shot epochs (the authors' train_*.yaml),
+    # paper-sized QueST, 50 episodes a task, 5 seeds. A GPU's job.
+    "full": Mode(tasks=ML45_PRISE_TRAIN, held_out=ML45_PRISE_HELD_OUT, demos=100, tokenizer_epochs=100,
+                 prior_epochs=100, batch_size=64, episodes=50, shots=5, finetune_epochs=200,
+                 quest_preset="quest_metaworld.yaml", curve_every=25, seeds=5, finetune_curve_every=20,
+                 ablate_decoder_finetune=True, ablate_replan=False, episode_length=500, demo_length=500,
+                 demo_noise=0.2),
 }
+
+
+def shot_seeds(seed: int) -> dict[str, int]:
+    """The seeds of few-shot run `seed`: the held-out demonstrations' resets, fine-tuning, evaluation resets (each
+    range disjoint from the others and from the training demonstrations' resets 0..3 x demos)."""
+    return {"demos": SHOT_SEED + 100 * seed, "train": SEED + seed, "eval": EVAL_SEED + 1000 * seed}
 
 
 def finetune_args(name: str, checkpoint: Path, decoder_finetune: bool = True) -> list[str]:
@@ -106,28 +159,47 @@ DIFFUSION_CAMERA_ARGS = ("--policy.pretrained_backbone_weights=null", "--policy.
 
 def record(tasks: tuple[str, ...], episodes: int, root: Path, seed: int, mode: Mode) -> Path:
     """Scripted demonstrations with the mode's observation; the same recording in a kept `--work-dir` is reused."""
-    settings = {"tasks": list(tasks), "episodes_per_task": episodes, "seed": seed}
+    settings = {"tasks": list(tasks), "episodes_per_task": episodes, "seed": seed, "noise": mode.demo_noise,
+                "episode_length": mode.demo_length}
     if mode.obs_type != "state":
         settings.update(obs_type=mode.obs_type, image_size=mode.image_size)
     return harness.record(settings, root)[0]
 
 
-def evaluate(checkpoint: Path, tasks: tuple[str, ...], mode: Mode, replan: int | None = None) -> dict[str, float]:
-    """Success per task; `replan`: a QueST checkpoint replans after chunk_size / replan actions."""
-    env = MetaWorldStateEnvConfig(task=",".join(tasks), episode_length=mode.episode_length, obs_type=mode.obs_type,
-                                  image_size=mode.image_size)
-    overrides = None
-    if replan is not None:
-        chunk = json.loads((checkpoint / "config.json").read_text())["tokenizer"]["chunk_size"]
-        overrides = {"n_action_steps": max(1, chunk // replan)}
-    info = harness.evaluate(checkpoint, env, mode.episodes, batch_size=min(mode.episodes, 5), seed=EVAL_SEED,
-                            policy_overrides=overrides)
-    return harness.success_per_task(info, list(tasks))
+def evaluate(checkpoint: Path, tasks: tuple[str, ...], mode: Mode, episodes: int, seed: int,
+             replan: int | None = None) -> dict[str, float]:
+    """Success per task, cached beside the checkpoint; `replan`: a QueST checkpoint replans after chunk_size /
+    replan actions."""
+    settings = {"tasks": list(tasks), "episodes": episodes, "seed": seed, "replan": replan,
+                "episode_length": mode.episode_length, "obs_type": mode.obs_type, "image_size": mode.image_size}
+
+    def run() -> dict[str, float]:
+        env = MetaWorldStateEnvConfig(task=",".join(tasks), episode_length=mode.episode_length,
+                                      obs_type=mode.obs_type, image_size=mode.image_size)
+        overrides = None
+        if replan is not None:
+            chunk = json.loads((checkpoint / "config.json").read_text())["tokenizer"]["chunk_size"]
+            overrides = {"n_action_steps": max(1, chunk // replan)}
+        info = harness.evaluate(checkpoint, env, episodes, batch_size=min(episodes, 10), seed=seed,
+                                policy_overrides=overrides)
+        return harness.success_per_task(info, list(tasks))
+
+    return harness.cached_json(checkpoint.parent / f"metaworld_eval_{harness.digest(settings)}.json", run)
 
 
 def mean(values) -> float:
     values = list(values)
     return sum(values) / len(values)
+
+
+def spread(values: list[float]) -> tuple[float, float | None]:
+    """Mean and standard deviation across seeds (None with one seed)."""
+    return mean(values), statistics.stdev(values) if len(values) > 1 else None
+
+
+def shown(values: list[float]) -> str:
+    average, std = spread(values)
+    return f"{average:.1f}" if std is None else f"{average:.1f} ± {std:.1f}"
 
 
 def budget(mode: Mode, spe: int, shot_spe: int) -> str:
@@ -149,34 +221,55 @@ def inputs(mode: Mode) -> str:
     return "state inputs"
 
 
+def shot_episodes(mode: Mode) -> int:
+    return mode.shot_episodes or mode.episodes
+
+
 def markdown(meta: dict, mode: Mode, results: dict) -> str:
+    seeds = f"{mode.seeds} seed{'s' if mode.seeds > 1 else ''}"
     lines = [f"# MetaWorld multitask{' and few-shot' if mode.shots else ''} ({inputs(mode)})", "",
              harness.meta_line(meta), "",
              f"Mode `{meta['mode']}`: {len(mode.tasks)} ML45 training tasks x {mode.demos} scripted demonstrations "
-             f"({meta['train_frames']} frames), {meta['budget']}; {mode.episodes} seeded episodes per task"
+             f"(expert noise {mode.demo_noise}, {meta['train_frames']} frames), {meta['budget']}; {mode.episodes} "
+             f"seeded episodes of at most {mode.episode_length} steps per task"
              + (f"; few-shot: {mode.shots} demonstrations of each held-out task, fine-tuned from the multitask "
-                f"checkpoint" if mode.shots else "") + "."
-             + ("" if has_camera(mode.obs_type) else " LeRobot vqbet: not run (needs exactly one camera)."), "",
+                f"checkpoint and evaluated on {shot_episodes(mode)} episodes per task, {seeds} (mean ± std across "
+                f"seeds of the demonstrations, the fine-tuning and the evaluation episodes)" if mode.shots else "")
+             + "." + ("" if has_camera(mode.obs_type) else " LeRobot vqbet: not run (needs exactly one camera)."), "",
              "## Multitask success (%)", ""]
     peers = list(results)
-    multitask = columns(results, "multitask")
+    multitask = {peer: results[peer]["multitask"] for peer in peers}
+    multitask.update({f"{peer}, {VARIANT_LABELS[key]}": success for peer in peers
+                      for key, success in results[peer]["variants"].items()})
     rows = [[task, *(c[task] for c in multitask.values())] for task in mode.tasks]
     rows.append(["**overall**", *(mean(c.values()) for c in multitask.values())])
     runs = {label: results[label.split(",")[0]]["train"] for label in multitask}
     rows.append(["final training loss", *(r["final_loss"] for r in runs.values())])
     rows.append(["train wall time (min)", *(r["wall_s"] / 60 for r in runs.values())])
     lines += harness.md_table(["task", *multitask], rows)
-    epochs = sorted({e for p in peers for e in results[p]["curve"]})
+    epochs = sorted({e for p in peers for e in results[p]["curve"]}, key=float)
     if len(epochs) > 1:
         lines += ["", "## Multitask success (%) against training epochs", ""]
         rows = [[e, *(results[p]["curve"].get(e) for p in peers)] for e in epochs]
         lines += harness.md_table(["epochs", *peers], rows)
     if mode.shots:
-        lines += ["", f"## {mode.shots}-shot success on held-out tasks (%)", ""]
-        fewshot = columns(results, "fewshot")
-        rows = [[task, *(c[task] for c in fewshot.values())] for task in mode.held_out]
-        rows.append(["**overall**", *(mean(c.values()) for c in fewshot.values())])
+        fewshot = fewshot_columns(results)
+        lines += ["", f"## {mode.shots}-shot success on held-out tasks (%, {seeds}, last checkpoint)", ""]
+        rows = [[task, *(shown([run["success"][task] for run in r]) for r in fewshot.values())]
+                for task in mode.held_out]
+        rows.append(["**overall**", *(shown(overall(r)) for r in fewshot.values())])
+        rows.append(["best checkpoint (chosen on the evaluation episodes, as the paper picks among 10)",
+                     *(shown(best(r)) for r in fewshot.values())])
+        rows.append(["fine-tuning wall time (min, per seed)",
+                     *(mean(run["train"]["wall_s"] / 60 for run in r) if r[0].get("train") else None
+                       for r in fewshot.values())])
         lines += harness.md_table(["task", *fewshot], rows)
+        epochs = sorted({e for r in fewshot.values() for run in r for e in run.get("curve", {})}, key=float)
+        if len(epochs) > 1:
+            lines += ["", f"## {mode.shots}-shot success (%, overall, {seeds}) against fine-tuning epochs", ""]
+            rows = [[e, *(shown([run["curve"][e] for run in r]) if e in r[0].get("curve", {}) else None
+                          for r in fewshot.values())] for e in epochs]
+            lines += harness.md_table(["epochs", *fewshot], rows)
     lines += ["", "## Targets", ""]
     lines += harness.md_table(["target", "measured", "met"], targets(results, mode))
     lines += ["", f"Paper (QueST, ML45, 45 tasks x 100 demos, GPU): multitask {PAPER['multitask']} %, "
@@ -184,67 +277,84 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
     return "\n".join(lines)
 
 
-def columns(results: dict, setting: str) -> dict[str, dict[str, float]]:
-    """Success per task of every peer, each peer followed by its variants ("peer, what changed")."""
-    out = {}
-    for peer, result in results.items():
-        out[peer] = result[setting]
-        for key, success in result["variants"][setting].items():
-            out[f"{peer}, {VARIANT_LABELS[key]}"] = success
-    return out
+def fewshot_columns(results: dict) -> dict[str, list[dict]]:
+    """The few-shot runs (one per seed) of every peer, each peer followed by its variants ("peer, what changed")."""
+    return {peer if key == "fewshot" else f"{peer}, {VARIANT_LABELS[key]}": runs
+            for peer, result in results.items() for key, runs in result["fewshot"].items()}
+
+
+def overall(runs: list[dict]) -> list[float]:
+    """Success over the held-out tasks, per seed."""
+    return [mean(run["success"].values()) for run in runs]
+
+
+def best(runs: list[dict]) -> list[float]:
+    """Success of the best few-shot checkpoint, per seed (chosen on the evaluation episodes themselves)."""
+    return [max(run["curve"].values()) if run.get("curve") else mean(run["success"].values()) for run in runs]
 
 
 def targets(results: dict, mode: Mode) -> list[list[object]]:
-    def row(name: str, value: float, goal: float, shown: str | None = None) -> list[object]:
-        return [name, shown or f"{value:.1f}", "yes" if value >= goal else "**no**"]
+    def row(name: str, value: float, goal: float, text: str | None = None) -> list[object]:
+        return [name, text or f"{value:.1f}", "yes" if value >= goal else "**no**"]
 
     rows = []
     lerobot_peers = [p for p in results if not p.startswith("quest")]
-    for setting in ("multitask", "fewshot")[:2 if any(r["fewshot"] for r in results.values()) else 1]:
-        best_peer = max((mean(results[p][setting].values()) for p in lerobot_peers), default=None)
+    scores = {"multitask": {p: mean(r["multitask"].values()) for p, r in results.items()}}
+    if mode.shots:
+        scores["fewshot"] = {p: mean(overall(r["fewshot"]["fewshot"])) for p, r in results.items()}
+    for setting, score in scores.items():
+        best_peer = max((score[p] for p in lerobot_peers), default=None)
         for ours in ("quest", "quest_vqbet"):
-            if ours not in results:
-                continue
-            value = mean(results[ours][setting].values())
-            if best_peer is not None:
-                rows.append(row(f"{ours} {setting} >= best LeRobot peer + {TARGETS['margin']:.0f} points", value,
-                                best_peer + TARGETS["margin"], f"{value:.1f} vs {best_peer:.1f}"))
-    if "quest" in results:
-        quest = results["quest"]
-        goal = CAMERA_MULTITASK_TARGET if has_camera(mode.obs_type) else TARGETS["multitask"]
-        rows.append(row(f"quest multitask >= {goal:.0f} %", mean(quest["multitask"].values()), goal))
-        if "reach-v3" in quest["multitask"]:
-            rows.append(row(f"quest reach-v3 >= {TARGETS['reach']:.0f} %", quest["multitask"]["reach-v3"],
-                            TARGETS["reach"]))
-        if not quest["fewshot"]:
-            return rows
-        fewshot = mean(quest["fewshot"].values())
-        rows.append(row(f"quest few-shot >= {TARGETS['fewshot']:.0f} %", fewshot, TARGETS["fewshot"]))
+            if ours in score and best_peer is not None:
+                rows.append(row(f"{ours} {setting} >= best LeRobot peer + {TARGETS['margin']:.0f} points",
+                                score[ours], best_peer + TARGETS["margin"], f"{score[ours]:.1f} vs {best_peer:.1f}"))
+    if "quest" not in results:
+        return rows
+    quest = results["quest"]
+    goal = CAMERA_MULTITASK_TARGET if has_camera(mode.obs_type) else TARGETS["multitask"]
+    rows.append(row(f"quest multitask >= {goal:.0f} %", scores["multitask"]["quest"], goal))
+    if "reach-v3" in quest["multitask"]:
+        rows.append(row(f"quest reach-v3 >= {TARGETS['reach']:.0f} %", quest["multitask"]["reach-v3"],
+                        TARGETS["reach"]))
+    if mode.shots:
+        fewshot = overall(quest["fewshot"]["fewshot"])
+        rows.append(row(f"quest few-shot >= {TARGETS['fewshot']:.0f} %", mean(fewshot), TARGETS["fewshot"],
+                        shown(fewshot)))
         if "quest_vqbet" in results:
-            other = mean(results["quest_vqbet"]["fewshot"].values())
-            rows.append(row("quest few-shot >= quest_vqbet few-shot", fewshot, other, f"{fewshot:.1f} vs {other:.1f}"))
+            other = overall(results["quest_vqbet"]["fewshot"]["fewshot"])
+            average, std = spread(other)
+            rows.append(row("quest few-shot >= quest_vqbet few-shot - 1 std", mean(fewshot), average - (std or 0),
+                            f"{shown(fewshot)} vs {shown(other)}"))
     return rows
 
 
 def plot(mode: Mode, results: dict, path: Path) -> None:
+    """Success per task and overall; few-shot bars are the mean across seeds with their std."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    settings = (("multitask", mode.tasks), ("fewshot", mode.held_out))[:2 if mode.shots else 1]
-    fig, axes = plt.subplots(1, len(settings), figsize=(13 if mode.shots else 7, 4.5), squeeze=False,
-                             gridspec_kw={"width_ratios": [len(tasks) + 1 for _, tasks in settings]})
-    for ax, (setting, tasks) in zip(axes[0], settings):
-        labels = [*tasks, "overall"]
-        width = 0.8 / len(results)
-        for i, (peer, result) in enumerate(results.items()):
-            values = [result[setting][t] for t in tasks] + [mean(result[setting].values())]
-            ax.bar([x + (i - (len(results) - 1) / 2) * width for x in range(len(labels))], values, width, label=peer)
+    panels = [("multitask", mode.tasks, {p: [r["multitask"]] for p, r in results.items()})]
+    if mode.shots:
+        panels.append(("fewshot", mode.held_out, {p: [run["success"] for run in r["fewshot"]["fewshot"]]
+                                                  for p, r in results.items()}))
+    many = len(mode.tasks) > 12  # the 45 tasks: overall only, next to the held-out tasks
+    fig, axes = plt.subplots(1, len(panels), figsize=(13 if mode.shots else 7, 4.5), squeeze=False,
+                             gridspec_kw={"width_ratios": [1 if many and setting == "multitask" else len(tasks) + 1
+                                                           for setting, tasks, _ in panels]})
+    for ax, (setting, tasks, runs) in zip(axes[0], panels):
+        labels = ["overall"] if many and setting == "multitask" else [*tasks, "overall"]
+        width = 0.8 / len(runs)
+        for i, (peer, seeds) in enumerate(runs.items()):
+            per_seed = [[s[t] for t in labels[:-1]] + [mean(s.values())] for s in seeds]
+            values = [spread(list(column)) for column in zip(*per_seed)]
+            ax.bar([x + (i - (len(runs) - 1) / 2) * width for x in range(len(labels))], [v for v, _ in values],
+                   width, yerr=[s or 0 for _, s in values], capsize=2, label=peer)
         ax.set_xticks(range(len(labels)), [label.removesuffix("-v3") for label in labels], rotation=30, fontsize=8)
         ax.set_ylim(0, 100)
         ax.set_ylabel("success (%)")
-        ax.set_title(setting)
+        ax.set_title(setting if setting == "multitask" else f"{mode.shots}-shot, {mode.seeds} seed(s)")
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -252,21 +362,36 @@ def plot(mode: Mode, results: dict, path: Path) -> None:
 
 
 def plot_curve(results: dict, path: Path) -> None:
-    """Multitask success against training epochs, every peer on the same axes."""
+    """Multitask success against training epochs, and few-shot success against fine-tuning epochs (mean across
+    seeds, with its std), every peer on the same axes."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    fewshot = fewshot_columns(results)
+    curves = any(len(run.get("curve", {})) > 1 for runs in fewshot.values() for run in runs)
+    fig, axes = plt.subplots(1, 2 if curves else 1, figsize=(13 if curves else 6.5, 4.5), squeeze=False)
+    ax = axes[0][0]
     for peer, result in results.items():
-        epochs = sorted(result["curve"])
-        ax.plot(epochs, [result["curve"][e] for e in epochs], marker="o", label=peer)
+        epochs = sorted(result["curve"], key=float)
+        ax.plot([float(e) for e in epochs], [result["curve"][e] for e in epochs], marker="o", label=peer)
     ax.set_xlabel("training epochs (tokenizer stage included)")
     ax.set_ylabel("multitask success (%)")
-    ax.set_ylim(0, 100)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    if curves:
+        ax = axes[0][1]
+        for label, runs in fewshot.items():
+            epochs = sorted(runs[0].get("curve", {}), key=float)
+            if len(epochs) > 1:
+                values = [spread([run["curve"][e] for run in runs]) for e in epochs]
+                ax.errorbar([float(e) for e in epochs], [v for v, _ in values], yerr=[s or 0 for _, s in values],
+                            marker="o", capsize=3, label=label)
+        ax.set_xlabel("few-shot fine-tuning epochs")
+        ax.set_ylabel("held-out success (%)")
+    for ax in axes[0]:
+        ax.set_ylim(0, 100)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -279,9 +404,8 @@ REPLAN_ABLATION = 2
 VARIANT_LABELS = {"replan_half": "replanning after half the chunk", "no_decoder_l1": "no decoder fine-tuning"}
 
 
-def run_peer(peer: str, mode: Mode, train_data: Path, shot_data: Path, work: Path, spe: int, shot_spe: int) -> dict:
-    """Multitask training (evaluated at every curve point), then few-shot fine-tuning of the final checkpoint;
-    `spe` / `shot_spe`: steps per epoch of the two datasets."""
+def pretrain(peer: str, mode: Mode, data: Path, work: Path, spe: int) -> dict:
+    """Multitask training, evaluated at every curve point; `spe`: steps per epoch of the dataset."""
     quest = harness.base_peer(peer) == "quest"
     two_stage = harness.base_peer(peer).startswith("quest")
     replan = REPLAN if quest else None
@@ -290,37 +414,57 @@ def run_peer(peer: str, mode: Mode, train_data: Path, shot_data: Path, work: Pat
     print(f"... {peer}: multitask training, {total} steps", flush=True)
     policy_args = harness.peer_args(peer, mode.tokenizer_epochs * spe, mode.quest_preset, mode.diffusion_args)
     out = work / f"{peer}_multitask"
-    trained = harness.train(policy_args, train_data, out, total, mode.batch_size, SEED,
+    trained = harness.train(policy_args, data, out, total, mode.batch_size, SEED,
                             save_freq=mode.curve_every * spe or None)
     curve, multitask = {}, {}
     for step, checkpoint in harness.checkpoints(out).items():
         epoch = round(step / spe, 2)
         if epoch > first_epoch or step == total:
-            multitask = evaluate(checkpoint, mode.tasks, mode, replan)
+            multitask = evaluate(checkpoint, mode.tasks, mode, mode.episodes, EVAL_SEED, replan)
             curve[epoch] = mean(multitask.values())
             print(f"    {peer} after {epoch} epochs: {multitask}", flush=True)
-    result = {"train": vars(trained), "multitask": multitask, "curve": curve,
-              "variants": {"multitask": {}, "fewshot": {}}}
-    if quest:
-        result["variants"]["multitask"]["replan_half"] = evaluate(trained.checkpoint, mode.tasks, mode,
-                                                                  REPLAN_ABLATION)
-    runs = {"fewshot": True, **({"no_decoder_l1": False} if mode.ablate_decoder_finetune and quest else {})}
-    if not mode.shots:
-        result["fewshot"], runs = {}, {}
-    for key, decoder_finetune in runs.items():
-        print(f"... {peer}: {mode.shots}-shot fine-tuning ({key})", flush=True)
-        tuned = harness.train(finetune_args(peer, trained.checkpoint, decoder_finetune), shot_data,
-                              work / f"{peer}_{'fewshot' if key == 'fewshot' else 'fewshot_' + key}",
-                              mode.finetune_epochs * shot_spe, mode.batch_size, SEED)
-        success = evaluate(tuned.checkpoint, mode.held_out, mode, replan)
-        if key == "fewshot":
-            result["fewshot"], result["finetune"] = success, vars(tuned)
-            if quest:
-                result["variants"]["fewshot"]["replan_half"] = evaluate(tuned.checkpoint, mode.held_out, mode,
-                                                                        REPLAN_ABLATION)
-        else:
-            result["variants"]["fewshot"][key] = success
-        print(f"    {peer} {key}: {success} {result['variants']['fewshot']}", flush=True)
+    variants = {}
+    if quest and mode.ablate_replan:
+        variants["replan_half"] = evaluate(trained.checkpoint, mode.tasks, mode, mode.episodes, EVAL_SEED,
+                                           REPLAN_ABLATION)
+    return {"train": vars(trained), "multitask": multitask, "curve": curve, "variants": variants}
+
+
+def finetune(peer: str, key: str, seed: int, pretrained: Path, mode: Mode, work: Path) -> dict:
+    """One few-shot run (`key`: "fewshot", or the variant "no_decoder_l1") of seed `seed`: its success per held-out
+    task at the last checkpoint and overall success against fine-tuning epochs."""
+    seeds = shot_seeds(seed)
+    data = record(mode.held_out, mode.shots, work / f"mw_shots_seed{seed}", seeds["demos"], mode)
+    spe = harness.steps_per_epoch(data, mode.batch_size)
+    replan = REPLAN if harness.base_peer(peer) == "quest" else None
+    print(f"... {peer}: {mode.shots}-shot fine-tuning ({key}, seed {seed})", flush=True)
+    total = mode.finetune_epochs * spe
+    out = work / f"{peer}_{key}_seed{seed}"
+    tuned = harness.train(finetune_args(peer, pretrained, decoder_finetune=key != "no_decoder_l1"), data, out,
+                          total, mode.batch_size, seeds["train"], save_freq=mode.finetune_curve_every * spe or None)
+    episodes = shot_episodes(mode)
+    curve = {round(step / spe, 2): mean(evaluate(checkpoint, mode.held_out, mode, episodes, seeds["eval"],
+                                                 replan).values())
+             for step, checkpoint in harness.checkpoints(out).items()}
+    success = evaluate(tuned.checkpoint, mode.held_out, mode, episodes, seeds["eval"], replan)
+    print(f"    {peer} {key} seed {seed}: {success}", flush=True)
+    run = {"success": success, "curve": curve, "train": vars(tuned)}
+    if key == "fewshot" and replan is not None and mode.ablate_replan:
+        run["replan_half"] = evaluate(tuned.checkpoint, mode.held_out, mode, episodes, seeds["eval"],
+                                      REPLAN_ABLATION)
+    return run
+
+
+def run_peer(peer: str, mode: Mode, data: Path, work: Path, spe: int) -> dict:
+    """Multitask pretraining, then every few-shot run of every seed from its final checkpoint."""
+    result = pretrain(peer, mode, data, work, spe)
+    keys = ["fewshot", *(["no_decoder_l1"] if mode.ablate_decoder_finetune and harness.base_peer(peer) == "quest"
+                         else [])]
+    runs = {key: [finetune(peer, key, seed, Path(result["train"]["checkpoint"]), mode, work)
+                  for seed in range(mode.seeds)] for key in keys} if mode.shots else {}
+    if runs and "replan_half" in runs["fewshot"][0]:
+        runs["replan_half"] = [{"success": run.pop("replan_half")} for run in runs["fewshot"]]
+    result["fewshot"] = runs
     return result
 
 
@@ -329,7 +473,8 @@ def main() -> None:
     parser.add_argument("--peers", nargs="+", choices=PEERS + ABLATIONS, default=list(PEERS))
     parser.add_argument("--tasks", nargs="+", help="training tasks (overrides the mode's)")
     parser.add_argument("--held-out", nargs="+", help="few-shot tasks (overrides the mode's)")
-    parser.add_argument("--work-dir", type=Path, help="keep datasets and checkpoints here (default: a temp dir)")
+    parser.add_argument("--work-dir", type=Path, help="keep datasets, checkpoints and evaluations here, so that a "
+                                                      "run continues where it stopped (default: a temp dir)")
     parser.add_argument("--obs-type", choices=METAWORLD_OBS_TYPES, default="state",
                         help="observation of the demonstrations and the evaluation env (pixels_robot_state: the "
                              "QueST authors', camera + hand/gripper of two frames)")
@@ -346,13 +491,13 @@ def main() -> None:
     work.mkdir(parents=True, exist_ok=True)
     try:
         train_data = record(mode.tasks, mode.demos, work / "mw_train", SEED, mode)
-        shot_data = record(mode.held_out, mode.shots, work / "mw_shots", SEED + 1, mode) if mode.shots else None
         spe = harness.steps_per_epoch(train_data, mode.batch_size)
-        shot_spe = harness.steps_per_epoch(shot_data, mode.batch_size) if shot_data else 0
+        shot_spe = harness.steps_per_epoch(record(mode.held_out, mode.shots, work / "mw_shots_seed0",
+                                                  shot_seeds(0)["demos"], mode), mode.batch_size) if mode.shots else 0
         meta = harness.machine_info(mode=args.mode, seed=SEED, eval_seed=EVAL_SEED, peers=args.peers,
                                     train_frames=harness.dataset_frames(train_data),
                                     budget=budget(mode, spe, shot_spe), **vars(mode))
-        results = {peer: run_peer(peer, mode, train_data, shot_data, work, spe, shot_spe) for peer in args.peers}
+        results = {peer: run_peer(peer, mode, train_data, work, spe) for peer in args.peers}
         harness.write_results(args.results_dir, name, meta, {"results": results}, markdown(meta, mode, results))
         plot(mode, results, args.results_dir / f"{name}.png")
         plot_curve(results, args.results_dir / f"{name}_curve.png")

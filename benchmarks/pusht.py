@@ -101,23 +101,23 @@ def evaluate(checkpoint: Path, setting: str, mode: Mode) -> dict[str, float]:
     """LeRobot's evaluation on `--env.type=pusht`, cached beside the checkpoint (a kept work dir reuses it)."""
     from lerobot.envs.configs import PushtEnv
 
-    cache = checkpoint.parent / f"pusht_eval_{mode.episodes}x{mode.episode_length}_seed{EVAL_SEED}.json"
-    if cache.is_file():
-        return json.loads(cache.read_text())
     # The env renders 96x96 frames whatever its config says; declare that size (LeRobot's default claims 384).
     env = PushtEnv(obs_type=SETTINGS[setting], episode_length=mode.episode_length, observation_height=96,
                    observation_width=96)
-    info = harness.evaluate(checkpoint, env, mode.episodes, batch_size=mode.eval_batch, seed=EVAL_SEED,
-                            episode_data=True)
-    episodes = info["episodes"]
-    index, rewards = episodes["episode_index"].numpy(), episodes["next.reward"].numpy()
-    final = [float(rewards[index == e][-1]) for e in range(mode.episodes)]
-    aggregated = info["aggregated"]
-    metrics = {"final_coverage": sum(final) / len(final), "max_coverage": aggregated["avg_max_reward"],
-               "pc_success": aggregated["pc_success"], "avg_max_reward": aggregated["avg_max_reward"],
-               "eval_s": aggregated["eval_s"]}
-    cache.write_text(json.dumps(metrics, indent=2))
-    return metrics
+
+    def run() -> dict[str, float]:
+        info = harness.evaluate(checkpoint, env, mode.episodes, batch_size=mode.eval_batch, seed=EVAL_SEED,
+                                episode_data=True)
+        episodes = info["episodes"]
+        index, rewards = episodes["episode_index"].numpy(), episodes["next.reward"].numpy()
+        final = [float(rewards[index == e][-1]) for e in range(mode.episodes)]
+        aggregated = info["aggregated"]
+        return {"final_coverage": sum(final) / len(final), "max_coverage": aggregated["avg_max_reward"],
+                "pc_success": aggregated["pc_success"], "avg_max_reward": aggregated["avg_max_reward"],
+                "eval_s": aggregated["eval_s"]}
+
+    return harness.cached_json(
+        checkpoint.parent / f"pusht_eval_{mode.episodes}x{mode.episode_length}_seed{EVAL_SEED}.json", run)
 
 
 def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: int) -> dict:

@@ -32,17 +32,32 @@ def _run(script: str, tmp_path: Path, *args: str) -> dict:
 
 @pytest.mark.slow
 def test_metaworld_benchmark_smoke(tmp_path):
-    results = _run("metaworld_ml45.py", tmp_path, "--peers", "quest", "--tasks", "reach-v3", "--held-out",
-                   "door-lock-v3", "--demos", "1", "--shots", "1", "--tokenizer-epochs", "1", "--prior-epochs", "2",
-                   "--curve-every", "1", "--batch-size", "64", "--episodes", "1", "--episode-length", "5",
-                   "--finetune-epochs", "1")["results"]["quest"]
-    assert set(results["multitask"]) == {"reach-v3"} and set(results["fewshot"]) == {"door-lock-v3"}
+    args = ["--peers", "quest", "--tasks", "reach-v3", "--held-out", "door-lock-v3", "--demos", "1", "--shots", "1",
+            "--tokenizer-epochs", "1", "--prior-epochs", "2", "--curve-every", "1", "--batch-size", "64",
+            "--episodes", "1", "--episode-length", "5", "--finetune-epochs", "2", "--finetune-curve-every", "1",
+            "--seeds", "2", "--work-dir", str(tmp_path / "work")]
+    results = _run("metaworld_ml45.py", tmp_path, *args)["results"]["quest"]
+    assert set(results["multitask"]) == {"reach-v3"}
     # The checkpoint at the end of the tokenizer stage (epoch 1) is skipped, epochs 2 and 3 are evaluated.
     assert list(results["curve"]) == ["2.0", "3.0"]
-    # QueST is also evaluated replanning after half its chunk (an ablation row).
-    assert set(results["variants"]["multitask"]["replan_half"]) == {"reach-v3"}
-    assert set(results["variants"]["fewshot"]["replan_half"]) == {"door-lock-v3"}
-    assert (tmp_path / "metaworld_ml45_curve.png").is_file()
+    # QueST is also evaluated replanning after half its chunk (an ablation row), multitask and few-shot.
+    assert set(results["variants"]["replan_half"]) == {"reach-v3"}
+    fewshot = results["fewshot"]
+    assert set(fewshot) == {"fewshot", "replan_half"} and all(len(runs) == 2 for runs in fewshot.values())
+    # Each seed fine-tunes on its own demonstrations with its own seed, evaluated at both checkpoints.
+    first, second = fewshot["fewshot"]
+    assert set(first["success"]) == {"door-lock-v3"} and list(first["curve"]) == ["1.0", "2.0"]
+    commands = [json.loads((tmp_path / "work" / f"quest_fewshot_seed{s}.result.json").read_text())["command"]
+                for s in (0, 1)]
+    assert "--seed=0" in commands[0] and "--seed=1" in commands[1]
+    assert any("mw_shots_seed1" in arg for arg in commands[1])
+    report = (tmp_path / "metaworld_ml45.md").read_text()
+    assert "2 seeds" in report and "±" in report and (tmp_path / "metaworld_ml45_curve.png").is_file()
+    # A second call with a kept --work-dir trains and evaluates nothing again.
+    evaluations = sorted((tmp_path / "work").rglob("metaworld_eval_*.json"))
+    stamps = [p.stat().st_mtime_ns for p in evaluations]
+    again = _run("metaworld_ml45.py", tmp_path, *args)["results"]["quest"]
+    assert again == results and [p.stat().st_mtime_ns for p in evaluations] == stamps
 
 
 @pytest.mark.slow
