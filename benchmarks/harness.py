@@ -45,8 +45,8 @@ DIFFUSION_TINY_ARGS = ("--policy.down_dims=[64,128,256]", *DIFFUSION_CPU_ARGS[1:
 _LOG_LINE = re.compile(r"step:(?P<step>\S+) .*?loss:(?P<loss>\S+) .*?updt_s:(?P<updt>\S+) data_s:(?P<data>\S+)")
 
 
-# Variants of a peer for ablations (`--peers quest_sinusoidal`): name -> (peer, extra lerobot-train flags). Each
-# is one of our departures from the QueST authors, put back.
+# Variants of a peer for ablations (`--peers quest_sinusoidal`): name -> (peer, extra lerobot-train flags): one of
+# our departures from the QueST authors put back, or a setting the few-shot gap may depend on.
 VARIANTS = {
     # The paper's decoder: every decoded action cross-attends to all codes (quest_cpu.yaml: block-causal).
     "quest_full_decoder": ("quest", ("--policy.tokenizer.decoder_cross_attention=full",)),
@@ -54,6 +54,9 @@ VARIANTS = {
     "quest_sinusoidal": ("quest", ("--policy.prior_position_embedding=sinusoidal",)),
     # The authors' optimiser groups: no weight decay on biases, norms and embeddings (here: decay on all).
     "quest_authors_wd": ("quest", ("--policy.optimizer_decay_norms_and_biases=false",)),
+    # Observation history (the authors' QueST sees one frame; VQ-BeT five): 2 and 5 frames per prediction.
+    "quest_history2": ("quest", ("--policy.n_obs_steps=2",)),
+    "quest_history5": ("quest", ("--policy.n_obs_steps=5",)),
 }
 
 

@@ -92,8 +92,8 @@ class Mode:
     seeds: int = 1
     shot_episodes: int = 0  # few-shot evaluation episodes per held-out task (0: `episodes`)
     finetune_curve_every: int = 0  # evaluate a few-shot checkpoint every this many epochs (0: the last)
-    # Also fine-tune quest without the decoder L1 loss (paper Eq. 7), as an ablation row.
-    ablate_decoder_finetune: bool = False
+    # Few-shot ablations of quest, each a row fine-tuned from the same checkpoint (FINETUNE_VARIANTS).
+    finetune_variants: tuple[str, ...] = ()
     # Also evaluate quest replanning after half its chunk, as an ablation row.
     ablate_replan: bool = True
     episode_length: int = 200  # evaluation steps before an episode counts as failed
@@ -117,22 +117,24 @@ MODES = {
     "medium": Mode(tasks=QUICK_TASKS, held_out=ML45_PRISE_HELD_OUT, demos=50, tokenizer_epochs=3,
                    prior_epochs=9, batch_size=32, episodes=10, shots=5, finetune_epochs=40,
                    quest_preset="quest_cpu.yaml", curve_every=3, seeds=3, finetune_curve_every=20,
-                   ablate_decoder_finetune=True, ablate_replan=False, diffusion_args=harness.DIFFUSION_TINY_ARGS),
-    # The authors' split and protocol at the size of 2 cores: the 45 training tasks x 20 demonstrations (~60k
-    # frames), so that 3 + 6 epochs of a two-stage peer fit about an hour; their demonstration noise and episode
-    # length; 20 episodes per training task, 50 per held-out task, 3 seeds, 100 few-shot epochs (a checkpoint
-    # every 25). Several hours: run it in pieces with a kept --work-dir.
+                   finetune_variants=("no_decoder_l1",), ablate_replan=False,
+                   diffusion_args=harness.DIFFUSION_TINY_ARGS),
+    # The authors' split and protocol at the size of 2 cores: the 45 training tasks x 20 demonstrations (69k
+    # frames, 2170 steps an epoch at batch 32), so that 3 + 6 epochs of a two-stage peer fit about an hour; their demonstration noise and episode
+    # length; 20 episodes per training task, 50 per held-out task, 3 seeds, 60 few-shot epochs (a checkpoint every
+    # 20; the 25 demonstrations are ~2.9k frames, ~90 steps an epoch). Several hours: run it in pieces with a kept
+    # --work-dir.
     "large": Mode(tasks=ML45_PRISE_TRAIN, held_out=ML45_PRISE_HELD_OUT, demos=20, tokenizer_epochs=3,
-                  prior_epochs=6, batch_size=32, episodes=20, shots=5, finetune_epochs=100,
-                  quest_preset="quest_cpu.yaml", curve_every=3, seeds=3, shot_episodes=50, finetune_curve_every=25,
-                  ablate_decoder_finetune=True, ablate_replan=False, episode_length=500, demo_length=500,
+                  prior_epochs=6, batch_size=32, episodes=20, shots=5, finetune_epochs=60,
+                  quest_preset="quest_cpu.yaml", curve_every=3, seeds=3, shot_episodes=50, finetune_curve_every=20,
+                  finetune_variants=("no_decoder_l1",), ablate_replan=False, episode_length=500, demo_length=500,
                   demo_noise=0.2, diffusion_args=harness.DIFFUSION_TINY_ARGS),
     # The paper's: 45 tasks x 100 demos, 100 epochs per stage and 200 few-shot epochs (the authors' train_*.yaml),
     # paper-sized QueST, 50 episodes a task, 5 seeds. A GPU's job.
     "full": Mode(tasks=ML45_PRISE_TRAIN, held_out=ML45_PRISE_HELD_OUT, demos=100, tokenizer_epochs=100,
                  prior_epochs=100, batch_size=64, episodes=50, shots=5, finetune_epochs=200,
                  quest_preset="quest_metaworld.yaml", curve_every=25, seeds=5, finetune_curve_every=20,
-                 ablate_decoder_finetune=True, ablate_replan=False, episode_length=500, demo_length=500,
+                 finetune_variants=("no_decoder_l1",), ablate_replan=False, episode_length=500, demo_length=500,
                  demo_noise=0.2),
 }
 
@@ -143,10 +145,22 @@ def shot_seeds(seed: int) -> dict[str, int]:
     return {"demos": SHOT_SEED + 100 * seed, "train": SEED + seed, "eval": EVAL_SEED + 1000 * seed}
 
 
-def finetune_args(name: str, checkpoint: Path, decoder_finetune: bool = True) -> list[str]:
-    # QueST fine-tunes its decoder with the L1 loss on decoded predicted codes (paper Eq. 7); the others as LeRobot does.
-    quest = harness.base_peer(name) == "quest"
-    return [f"--policy.path={checkpoint}", *(["--policy.decoder_l1_weight=10"] if quest and decoder_finetune else [])]
+# quest's few-shot fine-tuning, as the authors' LIBERO recipe: the decoder tuned with the L1 loss on decoded
+# predicted codes (paper Eq. 7). The others fine-tune as LeRobot does.
+QUEST_FINETUNE = ("--policy.decoder_l1_weight=10",)
+# Ablations of it (`--finetune-variants`): name -> the flags that replace QUEST_FINETUNE.
+FINETUNE_VARIANTS = {
+    "no_decoder_l1": (),  # decoder frozen, as the authors' README says for MetaWorld (l1_loss_scale 0)
+    "decoder_l1_encoded": (*QUEST_FINETUNE, "--policy.decoder_l1_codes=sampled+encoded"),
+    "task_only": (*QUEST_FINETUNE, "--policy.stage2_trains=task"),  # the prior kept, new task embeddings trained
+}
+
+
+def finetune_args(name: str, checkpoint: Path, variant: str = "fewshot") -> list[str]:
+    """lerobot-train flags of a few-shot run of peer `name` ("fewshot", or one of FINETUNE_VARIANTS for quest)."""
+    if harness.base_peer(name) != "quest":
+        return [f"--policy.path={checkpoint}"]
+    return [f"--policy.path={checkpoint}", *FINETUNE_VARIANTS.get(variant, QUEST_FINETUNE)]
 
 
 PEERS = ("quest", "quest_vqbet", "diffusion")
@@ -401,7 +415,9 @@ def plot_curve(results: dict, path: Path) -> None:
 # 4 of 16), and as an ablation after half of it (quest_cpu.yaml's 8 of 16 before the medium run measured both).
 REPLAN = 4
 REPLAN_ABLATION = 2
-VARIANT_LABELS = {"replan_half": "replanning after half the chunk", "no_decoder_l1": "no decoder fine-tuning"}
+VARIANT_LABELS = {"replan_half": "replanning after half the chunk", "no_decoder_l1": "no decoder fine-tuning",
+                  "decoder_l1_encoded": "decoder fine-tuned on sampled and encoded codes",
+                  "task_only": "only task embeddings and decoder fine-tuned"}
 
 
 def pretrain(peer: str, mode: Mode, data: Path, work: Path, spe: int) -> dict:
@@ -431,7 +447,7 @@ def pretrain(peer: str, mode: Mode, data: Path, work: Path, spe: int) -> dict:
 
 
 def finetune(peer: str, key: str, seed: int, pretrained: Path, mode: Mode, work: Path) -> dict:
-    """One few-shot run (`key`: "fewshot", or the variant "no_decoder_l1") of seed `seed`: its success per held-out
+    """One few-shot run (`key`: "fewshot", or one of FINETUNE_VARIANTS) of seed `seed`: its success per held-out
     task at the last checkpoint and overall success against fine-tuning epochs."""
     seeds = shot_seeds(seed)
     data = record(mode.held_out, mode.shots, work / f"mw_shots_seed{seed}", seeds["demos"], mode)
@@ -440,7 +456,7 @@ def finetune(peer: str, key: str, seed: int, pretrained: Path, mode: Mode, work:
     print(f"... {peer}: {mode.shots}-shot fine-tuning ({key}, seed {seed})", flush=True)
     total = mode.finetune_epochs * spe
     out = work / f"{peer}_{key}_seed{seed}"
-    tuned = harness.train(finetune_args(peer, pretrained, decoder_finetune=key != "no_decoder_l1"), data, out,
+    tuned = harness.train(finetune_args(peer, pretrained, key), data, out,
                           total, mode.batch_size, seeds["train"], save_freq=mode.finetune_curve_every * spe or None)
     episodes = shot_episodes(mode)
     curve = {round(step / spe, 2): mean(evaluate(checkpoint, mode.held_out, mode, episodes, seeds["eval"],
@@ -458,8 +474,7 @@ def finetune(peer: str, key: str, seed: int, pretrained: Path, mode: Mode, work:
 def run_peer(peer: str, mode: Mode, data: Path, work: Path, spe: int) -> dict:
     """Multitask pretraining, then every few-shot run of every seed from its final checkpoint."""
     result = pretrain(peer, mode, data, work, spe)
-    keys = ["fewshot", *(["no_decoder_l1"] if mode.ablate_decoder_finetune and harness.base_peer(peer) == "quest"
-                         else [])]
+    keys = ["fewshot", *(mode.finetune_variants if harness.base_peer(peer) == "quest" else ())]
     runs = {key: [finetune(peer, key, seed, Path(result["train"]["checkpoint"]), mode, work)
                   for seed in range(mode.seeds)] for key in keys} if mode.shots else {}
     if runs and "replan_half" in runs["fewshot"][0]:
@@ -478,10 +493,14 @@ def main() -> None:
     parser.add_argument("--obs-type", choices=METAWORLD_OBS_TYPES, default="state",
                         help="observation of the demonstrations and the evaluation env (pixels_robot_state: the "
                              "QueST authors', camera + hand/gripper of two frames)")
+    parser.add_argument("--finetune-variants", nargs="*", choices=list(FINETUNE_VARIANTS),
+                        help="quest's few-shot ablations (default: the mode's)")
     parser.add_argument("--name", help="results file name (default: metaworld_ml45[_<mode>][_<obs type>])")
     args = parser.parse_args()
     mode = harness.resolve_mode(args, MODES, tasks=args.tasks and tuple(args.tasks),
-                                held_out=args.held_out and tuple(args.held_out))
+                                held_out=args.held_out and tuple(args.held_out),
+                                finetune_variants=None if args.finetune_variants is None
+                                else tuple(args.finetune_variants))
     if has_camera(args.obs_type):
         mode = dataclasses.replace(mode, obs_type=args.obs_type,
                                    diffusion_args=(*mode.diffusion_args, *DIFFUSION_CAMERA_ARGS))

@@ -35,7 +35,7 @@ def test_metaworld_benchmark_smoke(tmp_path):
     args = ["--peers", "quest", "--tasks", "reach-v3", "--held-out", "door-lock-v3", "--demos", "1", "--shots", "1",
             "--tokenizer-epochs", "1", "--prior-epochs", "2", "--curve-every", "1", "--batch-size", "64",
             "--episodes", "1", "--episode-length", "5", "--finetune-epochs", "2", "--finetune-curve-every", "1",
-            "--seeds", "2", "--work-dir", str(tmp_path / "work")]
+            "--seeds", "2", "--finetune-variants", "task_only", "--work-dir", str(tmp_path / "work")]
     results = _run("metaworld_ml45.py", tmp_path, *args)["results"]["quest"]
     assert set(results["multitask"]) == {"reach-v3"}
     # The checkpoint at the end of the tokenizer stage (epoch 1) is skipped, epochs 2 and 3 are evaluated.
@@ -43,14 +43,16 @@ def test_metaworld_benchmark_smoke(tmp_path):
     # QueST is also evaluated replanning after half its chunk (an ablation row), multitask and few-shot.
     assert set(results["variants"]["replan_half"]) == {"reach-v3"}
     fewshot = results["fewshot"]
-    assert set(fewshot) == {"fewshot", "replan_half"} and all(len(runs) == 2 for runs in fewshot.values())
+    assert set(fewshot) == {"fewshot", "replan_half", "task_only"} and all(len(r) == 2 for r in fewshot.values())
     # Each seed fine-tunes on its own demonstrations with its own seed, evaluated at both checkpoints.
     first, second = fewshot["fewshot"]
     assert set(first["success"]) == {"door-lock-v3"} and list(first["curve"]) == ["1.0", "2.0"]
     commands = [json.loads((tmp_path / "work" / f"quest_fewshot_seed{s}.result.json").read_text())["command"]
                 for s in (0, 1)]
     assert "--seed=0" in commands[0] and "--seed=1" in commands[1]
-    assert any("mw_shots_seed1" in arg for arg in commands[1])
+    assert any("mw_shots_seed1" in arg for arg in commands[1]) and "--policy.decoder_l1_weight=10" in commands[0]
+    ablation = json.loads((tmp_path / "work" / "quest_task_only_seed0.result.json").read_text())["command"]
+    assert "--policy.stage2_trains=task" in ablation
     report = (tmp_path / "metaworld_ml45.md").read_text()
     assert "2 seeds" in report and "±" in report and (tmp_path / "metaworld_ml45_curve.png").is_file()
     # A second call with a kept --work-dir trains and evaluates nothing again.

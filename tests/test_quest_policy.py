@@ -145,6 +145,45 @@ def test_authors_optimiser_groups_exempt_biases_norms_and_embeddings_from_weight
     assert [id(p) for p in default.get_optim_params()] == [id(p) for p in default.parameters()]
 
 
+def stage2_gradients(policy: QuestPolicy) -> dict[str, bool]:
+    """Which parameters one stage-2 training step gives a gradient."""
+    loss, metrics = policy.forward(training_batch(STATE))
+    assert metrics["stage"] == 2
+    loss.backward()
+    return {name: p.grad is not None and bool(p.grad.abs().sum() > 0) for name, p in policy.named_parameters()}
+
+
+def test_stage2_trains_task_trains_the_task_embedding_and_the_decoder_only():
+    grads = stage2_gradients(tiny_policy(STATE, tokenizer_steps=0, stage2_trains="task", decoder_l1_weight=10.0))
+    trained = {name for name, has in grads.items() if has}
+    assert "task_encoder.embedding.weight" in trained
+    assert any(name.startswith("tokenizer.decoder") for name in trained)
+    assert not any(name.startswith(("prior.", "observation_encoder.", "tokenizer.encoder")) for name in trained)
+    everything = {name for name, has in stage2_gradients(tiny_policy(STATE, tokenizer_steps=0)).items() if has}
+    assert "prior.head.weight" in everything and any(n.startswith("observation_encoder.") for n in everything)
+    with pytest.raises(ValueError, match="stage2_trains"):
+        tiny_policy(STATE, stage2_trains="prior")
+    with pytest.raises(ValueError, match="task_encoder is 'none'"):
+        tiny_policy(STATE, stage2_trains="task", task_encoder="none")
+
+
+def test_decoder_l1_on_encoded_codes_adds_the_reconstruction_of_the_demonstration():
+    """"sampled+encoded" averages Eq. 7's loss with the decoder's reconstruction of the demonstration's own codes."""
+    batch = training_batch(STATE)
+    l1 = {}
+    for codes in ("sampled", "sampled+encoded"):
+        policy = tiny_policy(STATE, tokenizer_steps=0, decoder_l1_weight=10.0, decoder_l1_codes=codes).eval()
+        torch.manual_seed(1)  # the same sampled codes, no dropout
+        l1[codes] = policy.forward(batch)[1]["decoder_l1"]
+    tokenizer = policy.tokenizer
+    with torch.no_grad():
+        decoded = tokenizer.decode(tokenizer.encode(batch["action"]))
+        reconstruction = (tokenizer.normalize(decoded) - tokenizer.normalize(batch["action"])).abs().mean().item()
+    assert l1["sampled+encoded"] == pytest.approx((l1["sampled"] + reconstruction) / 2, rel=1e-5)
+    with pytest.raises(ValueError, match="decoder_l1_codes"):
+        tiny_policy(STATE, decoder_l1_codes="encoded")
+
+
 def test_save_load_gives_identical_actions_for_identical_seeds(tmp_path):
     policy = tiny_policy({**CAMERAS, **STATE}).eval()
     policy.save_pretrained(tmp_path / "ckpt")

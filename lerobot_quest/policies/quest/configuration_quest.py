@@ -14,6 +14,8 @@ from lerobot_quest.policies.two_stage import TwoStageConfig
 
 TASK_ENCODERS = ("embedding", "text", "none")
 PRIOR_POSITION_EMBEDDINGS = ("learned", "sinusoidal")
+DECODER_L1_CODES = ("sampled", "sampled+encoded")
+STAGE2_TRAINS = ("all", "task")
 
 
 @PreTrainedConfig.register_subclass("quest")
@@ -62,6 +64,14 @@ class QuestConfig(TwoStageConfig):
     # Weight of the L1 loss between actions decoded from sampled predicted codes and the demonstration (paper
     # Eq. 7, 10 for LIBERO few-shot). Above 0, the tokenizer's decoder layers are fine-tuned in stage 2.
     decoder_l1_weight: float = 0.0
+    # Which codes that L1 loss decodes: "sampled" (the paper's: codes sampled from the prior's predictions) or
+    # "sampled+encoded" (also the tokenizer encoder's own codes of the demonstration, the reconstruction the
+    # fine-tuned decoder would give if the prior were exact; the two losses averaged).
+    decoder_l1_codes: str = "sampled"
+    # What stage 2 trains: "all" (the observation encoder, the task encoder and the prior) or "task" (the task
+    # encoder only: few-shot fine-tuning that keeps the pretrained prior and gives the new tasks their own
+    # embedding rows; the decoder still trains with decoder_l1_weight > 0).
+    stage2_trains: str = "all"
 
     # ---- optimisation ----
     # False: no weight decay on biases, LayerNorm/GroupNorm weights and embeddings (the authors' optimiser groups).
@@ -75,6 +85,14 @@ class QuestConfig(TwoStageConfig):
         if self.prior_position_embedding not in PRIOR_POSITION_EMBEDDINGS:
             raise ValueError(f"policy.prior_position_embedding must be one of {PRIOR_POSITION_EMBEDDINGS}, got "
                              f"{self.prior_position_embedding!r}")
+        if self.decoder_l1_codes not in DECODER_L1_CODES:
+            raise ValueError(f"policy.decoder_l1_codes must be one of {DECODER_L1_CODES}, got "
+                             f"{self.decoder_l1_codes!r}")
+        if self.stage2_trains not in STAGE2_TRAINS:
+            raise ValueError(f"policy.stage2_trains must be one of {STAGE2_TRAINS}, got {self.stage2_trains!r}")
+        if self.stage2_trains == "task" and self.task_encoder == "none":
+            raise ValueError("policy.stage2_trains='task' trains the task encoder only, but policy.task_encoder is "
+                             "'none': nothing would train")
         if self.top_k < 1 or self.temperature <= 0:
             raise ValueError("policy.top_k must be >= 1 and policy.temperature > 0")
         if not any(ft.type in (FeatureType.VISUAL, FeatureType.STATE, FeatureType.ENV)

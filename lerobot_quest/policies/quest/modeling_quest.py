@@ -96,6 +96,9 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
         self.prior = SkillPrior(self.tokenizer.codebook_size, self.tokenizer.tokens_per_chunk, context_len,
                                 config.embed_dim, config.n_layers, config.n_heads, config.dropout,
                                 config.prior_position_embedding)
+        if config.stage2_trains == "task":  # the task encoder (new rows included, see from_pretrained) trains alone
+            self.observation_encoder.requires_grad_(False)
+            self.prior.requires_grad_(False)
         self.reset()
 
     @classmethod
@@ -138,7 +141,7 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
                    "code_accuracy": ((logits.argmax(-1) == codes).float() * token_valid).sum().item()
                    / token_valid.sum().clamp(min=1).item()}
         if self.config.decoder_l1_weight > 0:
-            l1 = self._decoder_finetune_l1(logits, actions, action_is_pad)
+            l1 = self._decoder_finetune_l1(logits, codes, actions, action_is_pad)
             loss = loss + self.config.decoder_l1_weight * l1
             metrics["decoder_l1"] = l1.item()
         return loss, metrics
@@ -154,18 +157,22 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
         starts = torch.tensor(self.tokenizer.token_steps, device=codes.device)
         return (~action_is_pad[:, starts]).float()
 
-    def _decoder_finetune_l1(self, logits: Tensor, actions: Tensor, action_is_pad: Tensor | None) -> Tensor:
-        """Paper Eq. 7: decode codes sampled from the prior and regress them onto the demonstration.
+    def _decoder_finetune_l1(self, logits: Tensor, codes: Tensor, actions: Tensor, action_is_pad: Tensor | None
+                             ) -> Tensor:
+        """Paper Eq. 7: decode codes sampled from the prior and regress them onto the demonstration (with
+        decoder_l1_codes="sampled+encoded", the demonstration's own `codes` too, the two averaged).
 
         Gradients reach only the tokenizer's decoder layers (sampling is not differentiable).
         """
         sampled = torch.multinomial(logits.detach().flatten(0, 1).float().softmax(-1), 1).view(logits.shape[:2])
-        decoded = self.tokenizer.normalize(self.tokenizer.decode(sampled))
-        error = (decoded - self.tokenizer.normalize(actions)).abs().mean(-1)
-        if action_is_pad is None:
-            return error.mean()
-        valid = (~action_is_pad).float()
-        return (error * valid).sum() / valid.sum().clamp(min=1)
+        decoded = [sampled, codes] if self.config.decoder_l1_codes == "sampled+encoded" else [sampled]
+        target = self.tokenizer.normalize(actions)
+        valid = None if action_is_pad is None else (~action_is_pad).float()
+        losses = []
+        for chunk_codes in decoded:
+            error = (self.tokenizer.normalize(self.tokenizer.decode(chunk_codes)) - target).abs().mean(-1)
+            losses.append(error.mean() if valid is None else (error * valid).sum() / valid.sum().clamp(min=1))
+        return sum(losses) / len(losses)
 
     def _context(self, batch: dict[str, Tensor]) -> Tensor:
         tokens = self.observation_encoder(batch)
