@@ -16,6 +16,7 @@ for the budget on 2 cores gets `max_epochs[peer]` (its epochs are printed beside
     .venv/bin/python benchmarks/pusht.py                     # quick: 100 demos, 2 + 8 epochs, both settings
     .venv/bin/python benchmarks/pusht.py --medium --work-dir=/tmp/bench_pusht   # state, ~4 h in the background
     .venv/bin/python benchmarks/pusht.py --settings state --peers quest quest_vqbet   # a part of a run
+    .venv/bin/python benchmarks/pusht.py --medium --peers quest quest_history2 --name pusht_history   # an ablation
 
 A kept `--work-dir` reuses finished recordings, runs and evaluations, so a run can be split over processes or
 sessions and finished by a last call with every peer. Writes benchmarks/results/pusht[_<mode>].{md,json,png}
@@ -52,6 +53,7 @@ LEROBOT_PEER_ARGS = {
             "--policy.n_encoder_layers=2", "--policy.n_vae_encoder_layers=2"),
 }
 IMAGE_ARGS = {"diffusion": ("--policy.crop_shape=[84,84]",)}
+ABLATIONS = sorted(harness.VARIANTS)  # variants of quest, run only when named with --peers
 
 
 @dataclass(frozen=True)
@@ -86,6 +88,10 @@ MODES = {
 
 
 def peer_args(peer: str, setting: str, tokenizer_steps: int) -> list[str]:
+    """lerobot-train policy flags of a peer, or of a variant of one (harness.VARIANTS, e.g. quest_history2)."""
+    if peer in harness.VARIANTS:
+        base, flags = harness.VARIANTS[peer]
+        return [*peer_args(base, setting, tokenizer_steps), *flags]
     if peer == "quest":
         return [f"--policy=include {harness.CONFIGS / 'policy' / 'quest_pusht.yaml'}",
                 f"--policy.tokenizer_steps={tokenizer_steps}"]
@@ -121,7 +127,7 @@ def evaluate(checkpoint: Path, setting: str, mode: Mode) -> dict[str, float]:
 
 
 def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: int) -> dict:
-    two_stage = peer in ("quest", "quest_vqbet", "vqbet")
+    two_stage = harness.base_peer(peer) in ("quest", "quest_vqbet", "vqbet")
     budget = mode.tokenizer_epochs + mode.prior_epochs
     epochs = min(budget, mode.max_epochs.get(setting, {}).get(peer, budget))
     tokenizer_epochs = mode.tokenizer_epochs * epochs / budget if two_stage else 0  # keeps the stages' ratio
@@ -234,8 +240,8 @@ def main() -> None:
     parser = harness.mode_parser(__doc__, MODES)
     parser.add_argument("--settings", nargs="+", choices=list(SETTINGS), help="default: the mode's")
     parser.add_argument("--max-image-epochs", type=int, help="cap LeRobot's image peers (vqbet, diffusion, act)")
-    parser.add_argument("--peers", nargs="+", choices=sorted({p for ps in PEERS.values() for p in ps}),
-                        help="default: every peer of each setting")
+    parser.add_argument("--peers", nargs="+", choices=sorted({p for ps in PEERS.values() for p in ps}) + ABLATIONS,
+                        help="default: every peer of each setting; ablations (variants of quest) when named")
     parser.add_argument("--work-dir", type=Path, help="keep datasets, runs and evaluations here (default: temp dir)")
     parser.add_argument("--name", help="results file name (default: pusht[_<mode>])")
     args = parser.parse_args()
@@ -253,7 +259,7 @@ def main() -> None:
                                           work / f"pusht_{setting}")
             frames = harness.dataset_frames(data)
             spe = harness.steps_per_epoch(data, mode.batch_size)
-            peers = [p for p in PEERS[setting] if args.peers is None or p in args.peers]
+            peers = [p for p in (*PEERS[setting], *ABLATIONS) if p in (args.peers or PEERS[setting])]
             results[setting] = {peer: run_peer(peer, setting, data, work, mode, spe) for peer in peers}
         meta = harness.machine_info(mode=args.mode, seed=SEED, eval_seed=EVAL_SEED, frames=frames, expert=expert,
                                     video_backend=harness.video_backend(), **vars(mode))
