@@ -117,6 +117,10 @@ class Tee:
         return cls(keypoints=keypoints, outline=outline, convex_corners=(0, 1, 2, 4, 5, 7),
                    contacts=np.array(contacts), normals=np.array(normals))
 
+    def keypoints_at(self, poses: np.ndarray) -> np.ndarray:
+        """(N, 3) block poses [x, y, angle] -> (N, 16) keypoints, as gym-pusht's `environment_state` gives them."""
+        return np.stack([_to_world(self.keypoints, pose) for pose in poses]).reshape(len(poses), 16)
+
     def pose_error(self, pose: np.ndarray, target: np.ndarray = GOAL_POSE) -> float:
         """Mean keypoint distance (px) between the T at `pose` and at `target`."""
         return float(np.linalg.norm(_to_world(self.keypoints, pose) - _to_world(self.keypoints, target), axis=1)

@@ -20,6 +20,7 @@ from tqdm import tqdm
 
 from lerobot_quest.data.convert.inputs import (ConvertConfig, ConvertInputError, check_finite, check_length,
                                                check_shape, optional_import, read_array)
+from lerobot_quest.data.pusht import Tee
 from lerobot_quest.data.writer import Frame, episode_frames, write_dataset
 from lerobot_quest.envs.common import check_obs_type
 from lerobot_quest.envs.pusht import PUSHT_FPS, PUSHT_OBS_TYPES, PUSHT_TASK, pusht_features
@@ -37,14 +38,8 @@ class PushTConvertConfig(ConvertConfig):
 
 def tee_keypoints(block_pose: np.ndarray) -> np.ndarray:
     """(N, 3) block poses [x, y, angle] -> (N, 16) keypoints exactly as gym-pusht's `get_keypoints` returns them."""
-    pymunk = optional_import("pymunk", "pusht")
-    env_class = optional_import("gym_pusht.envs.pusht", "pusht").PushTEnv
-    _, shapes = env_class.add_tee(pymunk.Space(), (0, 0), 0)
-    local = env_class.get_keypoints(shapes)  # (8, 2): the T's vertices in the block frame
-    cos, sin = np.cos(block_pose[:, 2])[:, None], np.sin(block_pose[:, 2])[:, None]
-    x = local[None, :, 0] * cos - local[None, :, 1] * sin + block_pose[:, 0:1]
-    y = local[None, :, 0] * sin + local[None, :, 1] * cos + block_pose[:, 1:2]
-    return np.stack([x, y], axis=-1).reshape(len(block_pose), 16)
+    optional_import("gym_pusht.envs.pusht", "pusht")  # names the extra to install when gym-pusht is missing
+    return Tee.from_gym_pusht().keypoints_at(block_pose)
 
 
 def _open_store(path: Path):
