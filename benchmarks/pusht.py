@@ -164,9 +164,9 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
         lines += harness.md_table(["peer", "epochs", "final coverage", "max coverage", "pc_success",
                                    "train wall (min)", "update (s)"], rows)
         epochs = sorted({float(e) for r in peers.values() for e in r["curve"]})
-        if len(epochs) > 1:
-            lines += ["", "pc_success against training epochs:", ""]
-            rows = [[e, *(r["curve"].get(e, r["curve"].get(str(e), {})).get("pc_success") for r in peers.values())]
+        for metric in ("final_coverage", "pc_success") if len(epochs) > 1 else ():
+            lines += ["", f"{metric.replace('_', ' ')} against training epochs:", ""]
+            rows = [[e, *(r["curve"].get(e, r["curve"].get(str(e), {})).get(metric) for r in peers.values())]
                     for e in epochs]
             lines += harness.md_table(["epochs", *peers], rows)
         lines += ["", f"VQ-BeT paper, {setting} PushT (human demonstrations): final coverage {PAPER[setting]}.", ""]
