@@ -120,10 +120,10 @@ MODES = {
                    finetune_variants=("no_decoder_l1",), ablate_replan=False,
                    diffusion_args=harness.DIFFUSION_TINY_ARGS),
     # The authors' split and protocol at the size of 2 cores: the 45 training tasks x 20 demonstrations (69k
-    # frames, 2170 steps an epoch at batch 32), so that 3 + 6 epochs of a two-stage peer fit about an hour; their demonstration noise and episode
-    # length; 20 episodes per training task, 50 per held-out task, 3 seeds, 60 few-shot epochs (a checkpoint every
-    # 20; the 25 demonstrations are ~2.9k frames, ~90 steps an epoch). Several hours: run it in pieces with a kept
-    # --work-dir.
+    # frames, 2170 steps an epoch at batch 32), so that 3 + 6 epochs of a two-stage peer fit about an hour; their
+    # demonstration noise and episode length; 20 episodes per training task, 50 per held-out task, 3 seeds, 60
+    # few-shot epochs (a checkpoint every 20; the 25 demonstrations are ~2.9k frames, ~90 steps an epoch). Several
+    # hours: run it in pieces with a kept --work-dir.
     "large": Mode(tasks=ML45_PRISE_TRAIN, held_out=ML45_PRISE_HELD_OUT, demos=20, tokenizer_epochs=3,
                   prior_epochs=6, batch_size=32, episodes=20, shots=5, finetune_epochs=60,
                   quest_preset="quest_cpu.yaml", curve_every=3, seeds=3, shot_episodes=50, finetune_curve_every=20,
@@ -160,7 +160,7 @@ def finetune_args(name: str, checkpoint: Path, variant: str = "fewshot") -> list
     """lerobot-train flags of a few-shot run of peer `name` ("fewshot", or one of FINETUNE_VARIANTS for quest)."""
     if harness.base_peer(name) != "quest":
         return [f"--policy.path={checkpoint}"]
-    return [f"--policy.path={checkpoint}", *FINETUNE_VARIANTS.get(variant, QUEST_FINETUNE)]
+    return [f"--policy.path={checkpoint}", *(QUEST_FINETUNE if variant == "fewshot" else FINETUNE_VARIANTS[variant])]
 
 
 PEERS = ("quest", "quest_vqbet", "diffusion")
@@ -459,10 +459,10 @@ def finetune(peer: str, key: str, seed: int, pretrained: Path, mode: Mode, work:
     tuned = harness.train(finetune_args(peer, pretrained, key), data, out,
                           total, mode.batch_size, seeds["train"], save_freq=mode.finetune_curve_every * spe or None)
     episodes = shot_episodes(mode)
-    curve = {round(step / spe, 2): mean(evaluate(checkpoint, mode.held_out, mode, episodes, seeds["eval"],
-                                                 replan).values())
-             for step, checkpoint in harness.checkpoints(out).items()}
-    success = evaluate(tuned.checkpoint, mode.held_out, mode, episodes, seeds["eval"], replan)
+    evaluations = {round(step / spe, 2): evaluate(checkpoint, mode.held_out, mode, episodes, seeds["eval"], replan)
+                   for step, checkpoint in harness.checkpoints(out).items()}  # the last step's included
+    curve = {epoch: mean(per_task.values()) for epoch, per_task in evaluations.items()}
+    success = evaluations[max(evaluations)]
     print(f"    {peer} {key} seed {seed}: {success}", flush=True)
     run = {"success": success, "curve": curve, "train": vars(tuned)}
     if key == "fewshot" and replan is not None and mode.ablate_replan:
