@@ -18,7 +18,8 @@ from lerobot_quest.data.generate import GenerateConfig, generate
 from lerobot_quest.envs.ant import ANT_GOALS, AntMultimodalEnvConfig, ant_features
 from lerobot_quest.envs.kitchen import KitchenEnvConfig, kitchen_features
 from lerobot_quest.envs.maze import MAZE_FPS, MAZE_GOALS, MazeEnvConfig, maze_features
-from lerobot_quest.envs.metaworld import AUTHORS_CORNER2_POS, MetaWorldStateEnvConfig, metaworld_features
+from lerobot_quest.envs.metaworld import (AUTHORS_CORNER2_POS, MetaWorldStateEnvConfig, metaworld_features,
+                                          task_description)
 from lerobot_quest.envs.multigoal import GoalProgress, goal_order_entropy, points_within, reach_fractions
 from tests.conftest import TINY_QUEST, assert_evaluated, load_json, run_cli, train
 
@@ -279,6 +280,24 @@ def test_metaworld_authors_observation_is_camera_and_two_frames_of_hand_and_grip
     np.testing.assert_array_equal(obs["environment_state"][0], env.state)
     assert env._env.model.camera("corner2").pos.tolist() == [1.3, -0.2, 1.1]  # MetaWorld's xml
     vec.close()
+
+
+def test_metaworld_builds_a_task_only_when_it_is_stepped_and_frees_it_on_close():
+    """LeRobot's evaluator creates every task's envs before stepping the first: 45 tasks x 10 eager MuJoCo envs held
+    ~10 GB. Only the task being evaluated may hold one (as LeRobot's own MetaWorld env)."""
+    tasks = ["reach-v3", "door-open-v3", "drawer-close-v3"]
+    (suite,) = make_env(MetaWorldStateEnvConfig(task=",".join(tasks)), n_envs=2).values()
+
+    def built() -> list[int]:
+        return [sum(env._env is not None for env in suite[task_id].envs) for task_id in range(len(tasks))]
+
+    assert built() == [0, 0, 0]
+    assert suite[1].call("task_description")[0] == task_description("door-open-v3")  # no env needed for that
+    obs, _ = suite[0].reset(seed=0)
+    suite[0].step(np.zeros((2, 4), dtype=np.float32))
+    assert obs["environment_state"].shape == (2, 39) and built() == [2, 0, 0]
+    suite[0].close()
+    assert built() == [0, 0, 0]
 
 
 @pytest.fixture(scope="module")

@@ -84,7 +84,6 @@ class MetaWorldStateEnv(gym.Env):
                  camera_name: str = "corner2"):
         super().__init__()
         agent_pos_dim, env_state_dim = state_dims(obs_type)
-        import metaworld
         from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 
         if task not in ALL_V3_ENVIRONMENTS:
@@ -95,15 +94,7 @@ class MetaWorldStateEnv(gym.Env):
         self.image_size = image_size
         self.camera_name = camera_name
         self._max_episode_steps = episode_length
-        benchmark = metaworld.MT1(task, seed=0)
-        self._env = benchmark.train_classes[task](render_mode="rgb_array", camera_name=camera_name,
-                                                  width=image_size, height=image_size)
-        self._env.set_task(benchmark.train_tasks[0])
-        self._env._freeze_rand_vec = False  # new object/goal positions on every reset ...
-        self._env.seeded_rand_vec = True  # ... drawn from the reset seed
-        self._env.model.vis.quality.shadowsize = 0  # shadows dominate software-GL render time (videos too)
-        if obs_type == AUTHORS_OBS_TYPE and camera_name == "corner2":
-            self._env.model.cam_pos[self._env.model.camera("corner2").id] = AUTHORS_CORNER2_POS
+        self._env = None  # built on first use (see `_ensure_env`)
         self._steps = 0
         spaces_dict = {"agent_pos": spaces.Box(-np.inf, np.inf, (agent_pos_dim,), np.float64)}
         if env_state_dim:
@@ -112,6 +103,25 @@ class MetaWorldStateEnv(gym.Env):
             spaces_dict["pixels"] = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
         self.observation_space = spaces.Dict(spaces_dict)
         self.action_space = spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
+
+    def _ensure_env(self):
+        """MetaWorld's env for the task, built on first use: an evaluation over many tasks creates every task's envs
+        up front and steps them one task at a time, so only the task being evaluated holds MuJoCo's memory (as
+        LeRobot's own MetaWorld env does; 45 tasks x 10 eager envs held ~10 GB)."""
+        if self._env is None:
+            import metaworld
+
+            benchmark = metaworld.MT1(self.task, seed=0)
+            env = benchmark.train_classes[self.task](render_mode="rgb_array", camera_name=self.camera_name,
+                                                     width=self.image_size, height=self.image_size)
+            env.set_task(benchmark.train_tasks[0])
+            env._freeze_rand_vec = False  # new object/goal positions on every reset ...
+            env.seeded_rand_vec = True  # ... drawn from the reset seed
+            env.model.vis.quality.shadowsize = 0  # shadows dominate software-GL render time (videos too)
+            if self.obs_type == AUTHORS_OBS_TYPE and self.camera_name == "corner2":
+                env.model.cam_pos[env.model.camera("corner2").id] = AUTHORS_CORNER2_POS
+            self._env = env
+        return self._env
 
     def _observation(self, state: np.ndarray) -> dict[str, np.ndarray]:
         if self.obs_type == AUTHORS_OBS_TYPE:
@@ -124,21 +134,22 @@ class MetaWorldStateEnv(gym.Env):
         return obs
 
     def render(self) -> np.ndarray:
-        image = self._env.render()
+        image = self._ensure_env().render()
         return np.ascontiguousarray(np.flip(image, (0, 1)) if self.camera_name == "corner2" else image)
 
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         super().reset(seed=seed)
+        env = self._ensure_env()
         if seed is not None:
-            self._env.seed(seed)
-        state, _ = self._env.reset(seed=seed)
+            env.seed(seed)
+        state, _ = env.reset(seed=seed)
         self._state = state
         self._steps = 0
         return self._observation(state), {"is_success": False}
 
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict[str, Any]]:
         action = clipped_action("metaworld_state", action, 1.0, np.float32)
-        state, reward, _, _, info = self._env.step(action)
+        state, reward, _, _, info = self._ensure_env().step(action)
         self._state = state
         self._steps += 1
         success = bool(info.get("success", 0.0))
@@ -152,7 +163,9 @@ class MetaWorldStateEnv(gym.Env):
         return self._state
 
     def close(self) -> None:
-        self._env.close()
+        if self._env is not None:
+            self._env.close()
+            self._env = None
 
 
 @EnvConfig.register_subclass("metaworld_state")
