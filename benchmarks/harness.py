@@ -57,6 +57,9 @@ VARIANTS = {
     # Observation history (the authors' QueST sees one frame; VQ-BeT five): 2 and 5 frames per prediction.
     "quest_history2": ("quest", ("--policy.n_obs_steps=2",)),
     "quest_history5": ("quest", ("--policy.n_obs_steps=5",)),
+    # The prior as deep as quest_vqbet's (6 layers; quest_cpu.yaml: 3): on 45 MetaWorld tasks quest_vqbet's multitask
+    # success was 15 points higher at the same epochs.
+    "quest_6layers": ("quest", ("--policy.n_layers=6",)),
 }
 
 
