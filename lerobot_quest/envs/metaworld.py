@@ -104,7 +104,7 @@ class MetaWorldStateEnv(gym.Env):
         self.observation_space = spaces.Dict(spaces_dict)
         self.action_space = spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
 
-    def _ensure_env(self):
+    def _ensure_env(self) -> gym.Env:
         """MetaWorld's env for the task, built on first use: an evaluation over many tasks creates every task's envs
         up front and steps them one task at a time, so only the task being evaluated holds MuJoCo's memory (as
         LeRobot's own MetaWorld env does; 45 tasks x 10 eager envs held ~10 GB)."""
