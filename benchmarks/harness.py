@@ -8,7 +8,9 @@ evaluates every checkpoint on the same seeded episodes.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import fcntl
 import hashlib
 import importlib.metadata
 import json
@@ -21,7 +23,7 @@ import subprocess
 import sys
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -133,28 +135,30 @@ def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, b
            f"--batch_size={batch_size}", f"--save_freq={save_freq or steps}", f"--log_freq={log_freq}",
            f"--num_workers={num_workers}",
            f"--seed={seed}", "--wandb.enable=false", "--policy.device=cpu", "--policy.push_to_hub=false"]
-    if record.is_file() and checkpoint.is_dir():
-        saved = json.loads(record.read_text())
-        if saved["command"] == cmd:
-            print(f"    reusing the finished run {output_dir}", flush=True)
-            return TrainResult(checkpoint, saved["wall_s"], saved["final_loss"], saved["update_s"],
-                               saved.get("data_s"))
-    if output_dir.exists():  # an unfinished run, or another command's: lerobot-train refuses to write over it
-        shutil.rmtree(output_dir)
-    start = time.perf_counter()
-    with open(log_path, "w") as log:
-        proc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env=ENV)
-    wall = time.perf_counter() - start
-    text = log_path.read_text()
-    if proc.returncode != 0 or not checkpoint.is_dir():
-        raise RuntimeError(f"lerobot-train failed ({proc.returncode}); see {log_path}:\n{text[-3000:]}")
-    matches = list(_LOG_LINE.finditer(text))
-    updates, waits = [float(m["updt"]) for m in matches], [float(m["data"]) for m in matches]
-    result = TrainResult(checkpoint, wall, float(matches[-1]["loss"]) if matches else None,
-                         statistics.median(updates) if updates else None, statistics.median(waits) if waits else None)
-    record.write_text(json.dumps({"command": cmd, "wall_s": result.wall_s, "final_loss": result.final_loss,
-                                  "update_s": result.update_s, "data_s": result.data_s}, indent=2))
-    return result
+    with claimed(output_dir):
+        if record.is_file() and checkpoint.is_dir():
+            saved = json.loads(record.read_text())
+            if saved["command"] == cmd:
+                print(f"    reusing the finished run {output_dir}", flush=True)
+                return TrainResult(checkpoint, saved["wall_s"], saved["final_loss"], saved["update_s"],
+                                   saved.get("data_s"))
+        if output_dir.exists():  # an unfinished run, or another command's: lerobot-train refuses to write over it
+            shutil.rmtree(output_dir)
+        start = time.perf_counter()
+        with open(log_path, "w") as log:
+            proc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env=ENV)
+        wall = time.perf_counter() - start
+        text = log_path.read_text()
+        if proc.returncode != 0 or not checkpoint.is_dir():
+            raise RuntimeError(f"lerobot-train failed ({proc.returncode}); see {log_path}:\n{text[-3000:]}")
+        matches = list(_LOG_LINE.finditer(text))
+        updates, waits = [float(m["updt"]) for m in matches], [float(m["data"]) for m in matches]
+        result = TrainResult(checkpoint, wall, float(matches[-1]["loss"]) if matches else None,
+                             statistics.median(updates) if updates else None,
+                             statistics.median(waits) if waits else None)
+        record.write_text(json.dumps({"command": cmd, "wall_s": result.wall_s, "final_loss": result.final_loss,
+                                      "update_s": result.update_s, "data_s": result.data_s}, indent=2))
+        return result
 
 
 def record(settings: dict, root: Path) -> tuple[Path, str | None]:
@@ -164,27 +168,43 @@ def record(settings: dict, root: Path) -> tuple[Path, str | None]:
     from lerobot_quest.data.pusht import ExpertReport
 
     marker = root.parent / f"{root.name}.recorded.json"
-    if root.is_dir() and marker.is_file():
-        saved = json.loads(marker.read_text())
-        if saved.get("settings") == settings:
-            return root, saved.get("expert")
-    report = ExpertReport()
-    generate(GenerateConfig(**settings, root=root, repo_id=f"local/{root.name}", overwrite=True), report)
-    expert = str(report) if report.attempts else None
-    marker.write_text(json.dumps({"settings": settings, "expert": expert}))
-    return root, expert
+    with claimed(root):
+        if root.is_dir() and marker.is_file():
+            saved = json.loads(marker.read_text())
+            if saved.get("settings") == settings:
+                return root, saved.get("expert")
+        report = ExpertReport()
+        generate(GenerateConfig(**settings, root=root, repo_id=f"local/{root.name}", overwrite=True), report)
+        expert = str(report) if report.attempts else None
+        marker.write_text(json.dumps({"settings": settings, "expert": expert}))
+        return root, expert
 
 
 def cached_json(path: Path, compute: Callable[[], dict]) -> dict:
     """`compute()`, kept as JSON at `path` (an evaluation beside its checkpoint): a kept `--work-dir` reuses it.
     The file is written whole or not at all, so an interrupted run never leaves a half-written result."""
-    if path.is_file():
-        return json.loads(path.read_text())
-    result = compute()
-    partial = path.with_name(path.name + ".partial")
-    partial.write_text(json.dumps(result, indent=2))
-    partial.replace(path)
-    return result
+    with claimed(path):
+        if path.is_file():
+            return json.loads(path.read_text())
+        result = compute()
+        partial = path.with_name(path.name + ".partial")
+        partial.write_text(json.dumps(result, indent=2))
+        partial.replace(path)
+        return result
+
+
+@contextlib.contextmanager
+def claimed(path: Path) -> Iterator[None]:
+    """Hold `path` (a run, a recording, an evaluation) for this process: another benchmark process on the same
+    `--work-dir` waits here until it is finished, then reuses it, instead of removing a run still being written."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.parent / f".{path.name}.lock", "w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            print(f"    waiting for another process to finish {path}", flush=True)
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
 
 
 def digest(settings: dict) -> str:

@@ -38,10 +38,13 @@ metaworld_ml45[_<mode>][_<obs type>] unless `--name` says otherwise.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
+import multiprocessing
 import shutil
 import statistics
 import tempfile
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -471,12 +474,18 @@ def finetune(peer: str, key: str, seed: int, pretrained: Path, mode: Mode, work:
     return run
 
 
-def run_peer(peer: str, mode: Mode, data: Path, work: Path, spe: int) -> dict:
-    """Multitask pretraining, then every few-shot run of every seed from its final checkpoint."""
+def run_peer(peer: str, mode: Mode, data: Path, work: Path, spe: int, jobs: int = 1) -> dict:
+    """Multitask pretraining, then every few-shot run of every seed from its final checkpoint, `jobs` at once."""
     result = pretrain(peer, mode, data, work, spe)
     keys = ["fewshot", *(mode.finetune_variants if harness.base_peer(peer) == "quest" else ())]
-    runs = {key: [finetune(peer, key, seed, Path(result["train"]["checkpoint"]), mode, work)
-                  for seed in range(mode.seeds)] for key in keys} if mode.shots else {}
+    pending = [(key, seed) for key in keys for seed in range(mode.seeds)] if mode.shots else []
+    tune = functools.partial(finetune, peer, pretrained=Path(result["train"]["checkpoint"]), mode=mode, work=work)
+    if jobs > 1 and pending:  # spawned: the parent holds torch's threads, which a forked child must not inherit
+        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            done = list(pool.map(tune, *zip(*pending)))
+    else:
+        done = [tune(key, seed) for key, seed in pending]
+    runs = {key: [run for (k, _), run in zip(pending, done) if k == key] for key in keys} if pending else {}
     if runs and "replan_half" in runs["fewshot"][0]:
         runs["replan_half"] = [{"success": run.pop("replan_half")} for run in runs["fewshot"]]
     result["fewshot"] = runs
@@ -496,6 +505,8 @@ def main() -> None:
     parser.add_argument("--finetune-variants", nargs="*", choices=list(FINETUNE_VARIANTS),
                         help="quest's few-shot ablations (default: the mode's)")
     parser.add_argument("--name", help="results file name (default: metaworld_ml45[_<mode>][_<obs type>])")
+    parser.add_argument("--jobs", type=int, default=1, help="few-shot runs of a peer trained and evaluated at once, "
+                                                            "each in its own process (one core each)")
     args = parser.parse_args()
     mode = harness.resolve_mode(args, MODES, tasks=args.tasks and tuple(args.tasks),
                                 held_out=args.held_out and tuple(args.held_out),
@@ -516,7 +527,7 @@ def main() -> None:
         meta = harness.machine_info(mode=args.mode, seed=SEED, eval_seed=EVAL_SEED, peers=args.peers,
                                     train_frames=harness.dataset_frames(train_data),
                                     budget=budget(mode, spe, shot_spe), **vars(mode))
-        results = {peer: run_peer(peer, mode, train_data, work, spe) for peer in args.peers}
+        results = {peer: run_peer(peer, mode, train_data, work, spe, args.jobs) for peer in args.peers}
         harness.write_results(args.results_dir, name, meta, {"results": results}, markdown(meta, mode, results))
         plot(mode, results, args.results_dir / f"{name}.png")
         plot_curve(results, args.results_dir / f"{name}_curve.png")

@@ -58,7 +58,8 @@ def test_metaworld_benchmark_smoke(tmp_path):
     # A second call with a kept --work-dir trains and evaluates nothing again.
     evaluations = sorted((tmp_path / "work").rglob("metaworld_eval_*.json"))
     stamps = [p.stat().st_mtime_ns for p in evaluations]
-    again = _run("metaworld_ml45.py", tmp_path, *args)["results"]["quest"]
+    # ... also with the few-shot runs handed to two processes, which give them back in order.
+    again = _run("metaworld_ml45.py", tmp_path, *args, "--jobs", "2")["results"]["quest"]
     assert again == results and [p.stat().st_mtime_ns for p in evaluations] == stamps
 
 
@@ -99,6 +100,23 @@ def test_multimodal_benchmark_smoke(tmp_path):
                "--tokenizer-steps", "1", "--batch-size", "4", "--episodes", "2", "--episode-length", "5")
     assert out["demonstrations"]["p"] == [1.0, 1.0, 1.0, 1.0]  # the expert's kept episodes reach every corner
     assert out["results"]["quest_vqbet"]["metrics"]["episodes"] == 2
+
+
+def test_a_second_process_waits_for_a_claimed_result_then_reuses_it(tmp_path):
+    """Two benchmark processes on one --work-dir: the second neither recomputes nor removes what the first is
+    still writing."""
+    sys.path.insert(0, str(BENCHMARKS))
+    import harness
+
+    path = tmp_path / "eval.json"
+    second = (f"import sys; sys.path.insert(0, {str(BENCHMARKS)!r}); import harness, pathlib; "
+              f"print(harness.cached_json(pathlib.Path({str(path)!r}), lambda: {{'by': 'second'}}))")
+    with harness.claimed(path):
+        proc = subprocess.Popen([sys.executable, "-c", second], stdout=subprocess.PIPE, text=True)
+        assert "waiting for another process to finish" in proc.stdout.readline()
+        path.write_text(json.dumps({"by": "first"}))
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0 and out.strip() == "{'by': 'first'}"
 
 
 def test_goal_orders_read_off_the_reached_flags():
