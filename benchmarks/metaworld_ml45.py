@@ -29,7 +29,8 @@ against epochs, one line per peer (is the peer still improving at the end of its
 
 Everything is kept in a `--work-dir` (recordings, runs, and each evaluation beside its checkpoint): a run that
 stops continues where it stopped, and peers can run in separate processes, then one last call with every peer
-writes the tables from what is kept.
+writes the tables from what is kept. Processes on one work dir wait for each other's runs rather than redo them;
+`--jobs N` fine-tunes a peer's few-shot seeds in N processes (one core each).
 
 Writes benchmarks/results/<name>.{md,json,png} and <name>_curve.png; <name> is
 metaworld_ml45[_<mode>][_<obs type>] unless `--name` says otherwise.
