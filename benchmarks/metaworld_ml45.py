@@ -14,7 +14,8 @@ so it cannot take these state inputs (see `benchmarks/vqbet_comparison.py` for i
 `--obs-type pixels_robot_state` runs the same protocol from the camera, as the QueST authors observe MetaWorld:
 the corner2 camera (`--image-size`, default 128, theirs) and the hand position + gripper of this and the previous
 frame, no object or goal state, in the demonstrations and in the evaluation env alike. `--shots 0` leaves out
-the few-shot part (multitask only).
+the few-shot part (multitask only). `--replan-ablation K` adds rows of quest's checkpoints evaluated replanning K
+times a chunk (quick mode: 2; 16 = after every action of quest_cpu.yaml's chunk), multitask and few-shot.
 
 Budgets are in epochs of the dataset they train on (the authors count epochs): the two-stage peers spend
 `tokenizer_epochs` on their tokenizer and `prior_epochs` on the prior, the others train for the sum. Every
@@ -98,8 +99,9 @@ class Mode:
     finetune_curve_every: int = 0  # evaluate a few-shot checkpoint every this many epochs (0: the last)
     # Few-shot ablations of quest, each a row fine-tuned from the same checkpoint (FINETUNE_VARIANTS).
     finetune_variants: tuple[str, ...] = ()
-    # Also evaluate quest replanning after half its chunk, as an ablation row.
-    ablate_replan: bool = True
+    # Also evaluate quest replanning this many times a chunk, as an ablation row (0: no row; its chunk size: replan
+    # after every action). REPLAN: the main rows' 4.
+    replan_ablation: int = 2
     episode_length: int = 200  # evaluation steps before an episode counts as failed
     demo_length: int = 200  # expert steps before a demonstration counts as failed (and is not kept)
     demo_noise: float = 0.1  # std of the Gaussian noise on the expert's actions (the authors': 0.2)
@@ -121,7 +123,7 @@ MODES = {
     "medium": Mode(tasks=QUICK_TASKS, held_out=ML45_PRISE_HELD_OUT, demos=50, tokenizer_epochs=3,
                    prior_epochs=9, batch_size=32, episodes=10, shots=5, finetune_epochs=40,
                    quest_preset="quest_cpu.yaml", curve_every=3, seeds=3, finetune_curve_every=20,
-                   finetune_variants=("no_decoder_l1",), ablate_replan=False,
+                   finetune_variants=("no_decoder_l1",), replan_ablation=0,
                    diffusion_args=harness.DIFFUSION_TINY_ARGS),
     # The authors' split and protocol at the size of 2 cores: the 45 training tasks x 20 demonstrations (69k
     # frames, 2170 steps an epoch at batch 32), so that 3 + 6 epochs of a two-stage peer fit about an hour; their
@@ -131,14 +133,14 @@ MODES = {
     "large": Mode(tasks=ML45_PRISE_TRAIN, held_out=ML45_PRISE_HELD_OUT, demos=20, tokenizer_epochs=3,
                   prior_epochs=6, batch_size=32, episodes=20, shots=5, finetune_epochs=60,
                   quest_preset="quest_cpu.yaml", curve_every=3, seeds=3, shot_episodes=50, finetune_curve_every=20,
-                  finetune_variants=("no_decoder_l1",), ablate_replan=False, episode_length=500, demo_length=500,
+                  finetune_variants=("no_decoder_l1",), replan_ablation=0, episode_length=500, demo_length=500,
                   demo_noise=0.2, diffusion_args=harness.DIFFUSION_TINY_ARGS),
     # The paper's: 45 tasks x 100 demos, 100 epochs per stage and 200 few-shot epochs (the authors' train_*.yaml),
     # paper-sized QueST, 50 episodes a task, 5 seeds. A GPU's job.
     "full": Mode(tasks=ML45_PRISE_TRAIN, held_out=ML45_PRISE_HELD_OUT, demos=100, tokenizer_epochs=100,
                  prior_epochs=100, batch_size=64, episodes=50, shots=5, finetune_epochs=200,
                  quest_preset="quest_metaworld.yaml", curve_every=25, seeds=5, finetune_curve_every=20,
-                 finetune_variants=("no_decoder_l1",), ablate_replan=False, episode_length=500, demo_length=500,
+                 finetune_variants=("no_decoder_l1",), replan_ablation=0, episode_length=500, demo_length=500,
                  demo_noise=0.2),
 }
 
@@ -257,7 +259,7 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
              "## Multitask success (%)", ""]
     peers = list(results)
     multitask = {peer: results[peer]["multitask"] for peer in peers}
-    multitask.update({f"{peer}, {VARIANT_LABELS[key]}": success for peer in peers
+    multitask.update({f"{peer}, {variant_label(key)}": success for peer in peers
                       for key, success in results[peer]["variants"].items()})
     rows = [[task, *(c[task] for c in multitask.values())] for task in mode.tasks]
     rows.append(["**overall**", *(mean(c.values()) for c in multitask.values())])
@@ -297,7 +299,7 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
 
 def fewshot_columns(results: dict) -> dict[str, list[dict]]:
     """The few-shot runs (one per seed) of every peer, each peer followed by its variants ("peer, what changed")."""
-    return {peer if key == "fewshot" else f"{peer}, {VARIANT_LABELS[key]}": runs
+    return {peer if key == "fewshot" else f"{peer}, {variant_label(key)}": runs
             for peer, result in results.items() for key, runs in result["fewshot"].items()}
 
 
@@ -416,12 +418,24 @@ def plot_curve(results: dict, path: Path) -> None:
 
 
 # QueST checkpoints are evaluated replanning after a quarter of their chunk (the paper's 8 of 32, quest_cpu.yaml's
-# 4 of 16), and as an ablation after half of it (quest_cpu.yaml's 8 of 16 before the medium run measured both).
+# 4 of 16), and as an ablation `replan_ablation` times a chunk (quick mode: after half of it, quest_cpu.yaml's 8 of
+# 16 before the medium run measured both).
 REPLAN = 4
-REPLAN_ABLATION = 2
-VARIANT_LABELS = {"replan_half": "replanning after half the chunk", "no_decoder_l1": "no decoder fine-tuning",
+VARIANT_LABELS = {"no_decoder_l1": "no decoder fine-tuning",
                   "decoder_l1_encoded": "decoder fine-tuned on sampled and encoded codes",
                   "task_only": "only task embeddings and decoder fine-tuned"}
+
+
+def replan_key(mode: Mode) -> str:
+    """The results key of the replanning ablation."""
+    return f"replan_{mode.replan_ablation}"
+
+
+def variant_label(key: str) -> str:
+    """What a variant row changed, for the tables."""
+    if key.startswith("replan_"):
+        return f"replanning {key.removeprefix('replan_')} times a chunk (the rest: {REPLAN})"
+    return VARIANT_LABELS[key]
 
 
 def pretrain(peer: str, mode: Mode, data: Path, work: Path, spe: int) -> dict:
@@ -444,9 +458,9 @@ def pretrain(peer: str, mode: Mode, data: Path, work: Path, spe: int) -> dict:
             curve[epoch] = mean(multitask.values())
             print(f"    {peer} after {epoch} epochs: {multitask}", flush=True)
     variants = {}
-    if quest and mode.ablate_replan:
-        variants["replan_half"] = evaluate(trained.checkpoint, mode.tasks, mode, mode.episodes, EVAL_SEED,
-                                           REPLAN_ABLATION)
+    if quest and mode.replan_ablation:
+        variants[replan_key(mode)] = evaluate(trained.checkpoint, mode.tasks, mode, mode.episodes, EVAL_SEED,
+                                              mode.replan_ablation)
     return {"train": vars(trained), "multitask": multitask, "curve": curve, "variants": variants}
 
 
@@ -469,9 +483,9 @@ def finetune(peer: str, key: str, seed: int, pretrained: Path, mode: Mode, work:
     success = evaluations[max(evaluations)]
     print(f"    {peer} {key} seed {seed}: {success}", flush=True)
     run = {"success": success, "curve": curve, "train": vars(tuned)}
-    if key == "fewshot" and replan is not None and mode.ablate_replan:
-        run["replan_half"] = evaluate(tuned.checkpoint, mode.held_out, mode, episodes, seeds["eval"],
-                                      REPLAN_ABLATION)
+    if key == "fewshot" and replan is not None and mode.replan_ablation:
+        run[replan_key(mode)] = evaluate(tuned.checkpoint, mode.held_out, mode, episodes, seeds["eval"],
+                                         mode.replan_ablation)
     return run
 
 
@@ -487,8 +501,8 @@ def run_peer(peer: str, mode: Mode, data: Path, work: Path, spe: int, jobs: int 
     else:
         done = [tune(key, seed) for key, seed in pending]
     runs = {key: [run for (k, _), run in zip(pending, done) if k == key] for key in keys} if pending else {}
-    if runs and "replan_half" in runs["fewshot"][0]:
-        runs["replan_half"] = [{"success": run.pop("replan_half")} for run in runs["fewshot"]]
+    if runs and mode.replan_ablation and replan_key(mode) in runs["fewshot"][0]:
+        runs[replan_key(mode)] = [{"success": run.pop(replan_key(mode))} for run in runs["fewshot"]]
     result["fewshot"] = runs
     return result
 

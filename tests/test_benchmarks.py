@@ -41,9 +41,9 @@ def test_metaworld_benchmark_smoke(tmp_path):
     # The checkpoint at the end of the tokenizer stage (epoch 1) is skipped, epochs 2 and 3 are evaluated.
     assert list(results["curve"]) == ["2.0", "3.0"]
     # QueST is also evaluated replanning after half its chunk (an ablation row), multitask and few-shot.
-    assert set(results["variants"]["replan_half"]) == {"reach-v3"}
+    assert set(results["variants"]["replan_2"]) == {"reach-v3"}
     fewshot = results["fewshot"]
-    assert set(fewshot) == {"fewshot", "replan_half", "task_only"} and all(len(r) == 2 for r in fewshot.values())
+    assert set(fewshot) == {"fewshot", "replan_2", "task_only"} and all(len(r) == 2 for r in fewshot.values())
     # Each seed fine-tunes on its own demonstrations with its own seed, evaluated at both checkpoints.
     first, second = fewshot["fewshot"]
     assert set(first["success"]) == {"door-lock-v3"} and list(first["curve"]) == ["1.0", "2.0"]
@@ -54,7 +54,8 @@ def test_metaworld_benchmark_smoke(tmp_path):
     ablation = json.loads((tmp_path / "work" / "quest_task_only_seed0.result.json").read_text())["command"]
     assert "--policy.stage2_trains=task" in ablation
     report = (tmp_path / "metaworld_ml45.md").read_text()
-    assert "2 seeds" in report and "±" in report and (tmp_path / "metaworld_ml45_curve.png").is_file()
+    assert "2 seeds" in report and "±" in report
+    assert "quest, replanning 2 times a chunk" in report and (tmp_path / "metaworld_ml45_curve.png").is_file()
     # A second call with a kept --work-dir trains and evaluates nothing again.
     evaluations = sorted((tmp_path / "work").rglob("metaworld_eval_*.json"))
     stamps = [p.stat().st_mtime_ns for p in evaluations]
