@@ -100,7 +100,7 @@ class Mode:
     # Few-shot ablations of quest, each a row fine-tuned from the same checkpoint (FINETUNE_VARIANTS).
     finetune_variants: tuple[str, ...] = ()
     # Also evaluate quest replanning this many times a chunk, as an ablation row (0: no row; its chunk size: replan
-    # after every action). REPLAN: the main rows' 4.
+    # after every action). The main rows replan REPLAN (4) times a chunk.
     replan_ablation: int = 2
     episode_length: int = 200  # evaluation steps before an episode counts as failed
     demo_length: int = 200  # expert steps before a demonstration counts as failed (and is not kept)
@@ -501,8 +501,9 @@ def run_peer(peer: str, mode: Mode, data: Path, work: Path, spe: int, jobs: int 
     else:
         done = [tune(key, seed) for key, seed in pending]
     runs = {key: [run for (k, _), run in zip(pending, done) if k == key] for key in keys} if pending else {}
-    if runs and mode.replan_ablation and replan_key(mode) in runs["fewshot"][0]:
-        runs[replan_key(mode)] = [{"success": run.pop(replan_key(mode))} for run in runs["fewshot"]]
+    replanned = replan_key(mode)
+    if runs and replanned in runs["fewshot"][0]:
+        runs[replanned] = [{"success": run.pop(replanned)} for run in runs["fewshot"]]
     result["fewshot"] = runs
     return result
 
