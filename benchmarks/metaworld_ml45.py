@@ -154,11 +154,18 @@ def shot_seeds(seed: int) -> dict[str, int]:
 # quest's few-shot fine-tuning, as the authors' LIBERO recipe: the decoder tuned with the L1 loss on decoded
 # predicted codes (paper Eq. 7). The others fine-tune as LeRobot does.
 QUEST_FINETUNE = ("--policy.decoder_l1_weight=10",)
-# Ablations of it (`--finetune-variants`): name -> the flags that replace QUEST_FINETUNE.
+# Ablations of it (`--finetune-variants`): name -> (what the row changed, the flags that replace QUEST_FINETUNE).
 FINETUNE_VARIANTS = {
-    "no_decoder_l1": (),  # decoder frozen, as the authors' README says for MetaWorld (l1_loss_scale 0)
-    "decoder_l1_encoded": (*QUEST_FINETUNE, "--policy.decoder_l1_codes=sampled+encoded"),
-    "task_only": (*QUEST_FINETUNE, "--policy.stage2_trains=task"),  # the prior kept, new task embeddings trained
+    # The decoder frozen, as the authors' README says for MetaWorld (l1_loss_scale 0).
+    "no_decoder_l1": ("no decoder fine-tuning", ()),
+    "decoder_l1_encoded": ("decoder fine-tuned on sampled and encoded codes",
+                           (*QUEST_FINETUNE, "--policy.decoder_l1_codes=sampled+encoded")),
+    # The prior kept; the held-out tasks' new embeddings trained (and the decoder).
+    "task_only": ("only task embeddings and decoder fine-tuned", (*QUEST_FINETUNE, "--policy.stage2_trains=task")),
+    # The authors' few-shot lr (train_fewshot.yaml: 1e-4, cosine to 1e-5); without it a run keeps its pretraining
+    # preset's (quest_cpu.yaml: 5e-4). quest_vqbet fine-tunes at its own 5.5e-5.
+    "authors_lr": ("fine-tuned at the authors' lr 1e-4 (the rest: the preset's 5e-4)",
+                   (*QUEST_FINETUNE, "--policy.optimizer_lr=1e-4")),
 }
 
 
@@ -166,7 +173,8 @@ def finetune_args(name: str, checkpoint: Path, variant: str = "fewshot") -> list
     """lerobot-train flags of a few-shot run of peer `name` ("fewshot", or one of FINETUNE_VARIANTS for quest)."""
     if harness.base_peer(name) != "quest":
         return [f"--policy.path={checkpoint}"]
-    return [f"--policy.path={checkpoint}", *(QUEST_FINETUNE if variant == "fewshot" else FINETUNE_VARIANTS[variant])]
+    flags = QUEST_FINETUNE if variant == "fewshot" else FINETUNE_VARIANTS[variant][1]
+    return [f"--policy.path={checkpoint}", *flags]
 
 
 PEERS = ("quest", "quest_vqbet", "diffusion")
@@ -421,9 +429,6 @@ def plot_curve(results: dict, path: Path) -> None:
 # 4 of 16), and as an ablation `replan_ablation` times a chunk (quick mode: after half of it, quest_cpu.yaml's 8 of
 # 16 before the medium run measured both).
 REPLAN = 4
-VARIANT_LABELS = {"no_decoder_l1": "no decoder fine-tuning",
-                  "decoder_l1_encoded": "decoder fine-tuned on sampled and encoded codes",
-                  "task_only": "only task embeddings and decoder fine-tuned"}
 
 
 def replan_key(mode: Mode) -> str:
@@ -435,7 +440,7 @@ def variant_label(key: str) -> str:
     """What a variant row changed, for the tables."""
     if key.startswith("replan_"):
         return f"replanning {key.removeprefix('replan_')} times a chunk (the rest: {REPLAN})"
-    return VARIANT_LABELS[key]
+    return FINETUNE_VARIANTS[key][0]
 
 
 def pretrain(peer: str, mode: Mode, data: Path, work: Path, spe: int) -> dict:
