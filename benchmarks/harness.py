@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import ctypes
 import dataclasses
 import fcntl
 import hashlib
@@ -18,6 +19,7 @@ import os
 import platform
 import re
 import shutil
+import signal
 import statistics
 import subprocess
 import sys
@@ -122,6 +124,18 @@ class TrainResult:
     data_s: float | None = None  # median logged time spent waiting for a batch
 
 
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+_prctl = ctypes.CDLL(None, use_errno=True).prctl if sys.platform == "linux" else None
+
+
+def die_with_parent() -> None:
+    """Have the kernel kill this process when its parent dies (Linux; elsewhere a no-op). Used in a benchmark's
+    pool workers and its lerobot-train children (preexec_fn), so that killing a benchmark leaves nothing behind
+    holding the cores."""
+    if _prctl is not None and _prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
+        raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
+
+
 def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, batch_size: int, seed: int,
           log_freq: int = 50, save_freq: int | None = None, num_workers: int = 0) -> TrainResult:
     """One `lerobot-train` run (checkpoints every `save_freq` steps, default: the last only); its full log is
@@ -146,7 +160,7 @@ def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, b
             shutil.rmtree(output_dir)
         start = time.perf_counter()
         with open(log_path, "w") as log:
-            proc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env=ENV)
+            proc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env=ENV, preexec_fn=die_with_parent)
         wall = time.perf_counter() - start
         text = log_path.read_text()
         if proc.returncode != 0 or not checkpoint.is_dir():

@@ -501,7 +501,8 @@ def run_peer(peer: str, mode: Mode, data: Path, work: Path, spe: int, jobs: int 
     pending = [(key, seed) for key in keys for seed in range(mode.seeds)] if mode.shots else []
     tune = functools.partial(finetune, peer, pretrained=Path(result["train"]["checkpoint"]), mode=mode, work=work)
     if jobs > 1 and pending:  # spawned: the parent holds torch's threads, which a forked child must not inherit
-        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"),
+                                 initializer=harness.die_with_parent) as pool:
             done = list(pool.map(tune, *zip(*pending)))
     else:
         done = [tune(key, seed) for key, seed in pending]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -118,6 +119,30 @@ def test_a_second_process_waits_for_a_claimed_result_then_reuses_it(tmp_path):
         path.write_text(json.dumps({"by": "first"}))
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 0 and out.strip() == "{'by': 'first'}"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie is dead
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_killed_benchmark_takes_its_children_with_it(tmp_path):
+    """What a benchmark starts (pool workers, lerobot-train) dies with it, instead of holding the cores."""
+    parent = (f"import subprocess, sys, time; sys.path.insert(0, {str(BENCHMARKS)!r}); import harness; "
+              "child = subprocess.Popen(['sleep', '120'], preexec_fn=harness.die_with_parent); "
+              "print(child.pid, flush=True); time.sleep(120)")
+    proc = subprocess.Popen([sys.executable, "-c", parent], stdout=subprocess.PIPE, text=True)
+    child = int(proc.stdout.readline())
+    assert _alive(child)
+    proc.kill()
+    proc.wait(timeout=10)
+    deadline = time.monotonic() + 10
+    while _alive(child) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _alive(child)
 
 
 def test_goal_orders_read_off_the_reached_flags():
