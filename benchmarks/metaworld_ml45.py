@@ -49,6 +49,7 @@ import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import harness
 
@@ -97,7 +98,7 @@ class Mode:
     seeds: int = 1
     shot_episodes: int = 0  # few-shot evaluation episodes per held-out task (0: `episodes`)
     finetune_curve_every: int = 0  # evaluate a few-shot checkpoint every this many epochs (0: the last)
-    # Few-shot ablations of quest, each a row fine-tuned from the same checkpoint (FINETUNE_VARIANTS).
+    # Few-shot ablations, each a row fine-tuned from its peer's checkpoint (FINETUNE_VARIANTS).
     finetune_variants: tuple[str, ...] = ()
     # Also evaluate quest replanning this many times a chunk, as an ablation row (0: no row; its chunk size: replan
     # after every action). The main rows replan REPLAN (4) times a chunk.
@@ -154,27 +155,40 @@ def shot_seeds(seed: int) -> dict[str, int]:
 # quest's few-shot fine-tuning, as the authors' LIBERO recipe: the decoder tuned with the L1 loss on decoded
 # predicted codes (paper Eq. 7). The others fine-tune as LeRobot does.
 QUEST_FINETUNE = ("--policy.decoder_l1_weight=10",)
-# Ablations of it (`--finetune-variants`): name -> (what the row changed, the flags that replace QUEST_FINETUNE).
+
+
+class FinetuneVariant(NamedTuple):
+    """A few-shot ablation (`--finetune-variants`): a row fine-tuned from the same checkpoint as its peer's."""
+
+    peer: str  # the base peer it applies to (its pretraining variants included)
+    label: str  # what the row changed, for the tables
+    flags: tuple[str, ...]  # they replace the peer's few-shot flags (QUEST_FINETUNE for quest, none otherwise)
+
+
 FINETUNE_VARIANTS = {
     # The decoder frozen, as the authors' README says for MetaWorld (l1_loss_scale 0).
-    "no_decoder_l1": ("no decoder fine-tuning", ()),
-    "decoder_l1_encoded": ("decoder fine-tuned on sampled and encoded codes",
-                           (*QUEST_FINETUNE, "--policy.decoder_l1_codes=sampled+encoded")),
+    "no_decoder_l1": FinetuneVariant("quest", "no decoder fine-tuning", ()),
+    "decoder_l1_encoded": FinetuneVariant("quest", "decoder fine-tuned on sampled and encoded codes",
+                                          (*QUEST_FINETUNE, "--policy.decoder_l1_codes=sampled+encoded")),
     # The prior kept; the held-out tasks' new embeddings trained (and the decoder).
-    "task_only": ("only task embeddings and decoder fine-tuned", (*QUEST_FINETUNE, "--policy.stage2_trains=task")),
+    "task_only": FinetuneVariant("quest", "only task embeddings and decoder fine-tuned",
+                                 (*QUEST_FINETUNE, "--policy.stage2_trains=task")),
     # The authors' few-shot lr (train_fewshot.yaml: 1e-4, cosine to 1e-5); without it a run keeps its pretraining
     # preset's (quest_cpu.yaml: 5e-4). quest_vqbet fine-tunes at its own 5.5e-5.
-    "authors_lr": ("fine-tuned at the authors' lr 1e-4 (the rest: the preset's 5e-4)",
-                   (*QUEST_FINETUNE, "--policy.optimizer_lr=1e-4")),
+    "authors_lr": FinetuneVariant("quest", "fine-tuned at the authors' lr 1e-4 (the rest: the preset's 5e-4)",
+                                  (*QUEST_FINETUNE, "--policy.optimizer_lr=1e-4")),
+    # quest_vqbet's per-action correction, its offset head, kept as pretrained: the counterpart of quest's frozen
+    # decoder (is fine-tuning it what makes quest_vqbet transfer better?).
+    "no_offset_loss": FinetuneVariant("quest_vqbet", "offset head not fine-tuned (offset loss 0)",
+                                      ("--policy.offset_loss_weight=0",)),
 }
 
 
 def finetune_args(name: str, checkpoint: Path, variant: str = "fewshot") -> list[str]:
-    """lerobot-train flags of a few-shot run of peer `name` ("fewshot", or one of FINETUNE_VARIANTS for quest)."""
-    if harness.base_peer(name) != "quest":
-        return [f"--policy.path={checkpoint}"]
-    flags = QUEST_FINETUNE if variant == "fewshot" else FINETUNE_VARIANTS[variant][1]
-    return [f"--policy.path={checkpoint}", *flags]
+    """lerobot-train flags of a few-shot run of peer `name` ("fewshot", or one of its FINETUNE_VARIANTS)."""
+    if variant != "fewshot":
+        return [f"--policy.path={checkpoint}", *FINETUNE_VARIANTS[variant].flags]
+    return [f"--policy.path={checkpoint}", *(QUEST_FINETUNE if harness.base_peer(name) == "quest" else ())]
 
 
 PEERS = ("quest", "quest_vqbet", "diffusion")
@@ -440,7 +454,7 @@ def variant_label(key: str) -> str:
     """What a variant row changed, for the tables."""
     if key.startswith("replan_"):
         return f"replanning {key.removeprefix('replan_')} times a chunk (the rest: {REPLAN})"
-    return FINETUNE_VARIANTS[key][0]
+    return FINETUNE_VARIANTS[key].label
 
 
 def pretrain(peer: str, mode: Mode, data: Path, work: Path, spe: int) -> dict:
@@ -470,8 +484,8 @@ def pretrain(peer: str, mode: Mode, data: Path, work: Path, spe: int) -> dict:
 
 
 def finetune(peer: str, key: str, seed: int, pretrained: Path, mode: Mode, work: Path) -> dict:
-    """One few-shot run (`key`: "fewshot", or one of FINETUNE_VARIANTS) of seed `seed`: its success per held-out
-    task at the last checkpoint and overall success against fine-tuning epochs."""
+    """One few-shot run (`key`: "fewshot", or one of the peer's FINETUNE_VARIANTS) of seed `seed`: its success per
+    held-out task at the last checkpoint and overall success against fine-tuning epochs."""
     seeds = shot_seeds(seed)
     data = record(mode.held_out, mode.shots, work / f"mw_shots_seed{seed}", seeds["demos"], mode)
     spe = harness.steps_per_epoch(data, mode.batch_size)
@@ -494,10 +508,15 @@ def finetune(peer: str, key: str, seed: int, pretrained: Path, mode: Mode, work:
     return run
 
 
+def finetune_keys(peer: str, mode: Mode) -> list[str]:
+    """The few-shot runs of a peer: its own fine-tuning, then the mode's variants that name its base peer."""
+    return ["fewshot", *(v for v in mode.finetune_variants if FINETUNE_VARIANTS[v].peer == harness.base_peer(peer))]
+
+
 def run_peer(peer: str, mode: Mode, data: Path, work: Path, spe: int, jobs: int = 1) -> dict:
     """Multitask pretraining, then every few-shot run of every seed from its final checkpoint, `jobs` at once."""
     result = pretrain(peer, mode, data, work, spe)
-    keys = ["fewshot", *(mode.finetune_variants if harness.base_peer(peer) == "quest" else ())]
+    keys = finetune_keys(peer, mode)
     pending = [(key, seed) for key in keys for seed in range(mode.seeds)] if mode.shots else []
     tune = functools.partial(finetune, peer, pretrained=Path(result["train"]["checkpoint"]), mode=mode, work=work)
     if jobs > 1 and pending:  # spawned: the parent holds torch's threads, which a forked child must not inherit
@@ -525,7 +544,7 @@ def main() -> None:
                         help="observation of the demonstrations and the evaluation env (pixels_robot_state: the "
                              "QueST authors', camera + hand/gripper of two frames)")
     parser.add_argument("--finetune-variants", nargs="*", choices=list(FINETUNE_VARIANTS),
-                        help="quest's few-shot ablations (default: the mode's)")
+                        help="few-shot ablations, each of the peer it names (default: the mode's)")
     parser.add_argument("--name", help="results file name (default: metaworld_ml45[_<mode>][_<obs type>])")
     parser.add_argument("--jobs", type=int, default=1, help="few-shot runs of a peer trained and evaluated at once, "
                                                             "each in its own process (one core each)")

@@ -104,6 +104,21 @@ def test_multimodal_benchmark_smoke(tmp_path):
     assert out["results"]["quest_vqbet"]["metrics"]["episodes"] == 2
 
 
+def test_a_few_shot_variant_runs_for_the_peer_it_names_only():
+    sys.path.insert(0, str(BENCHMARKS))
+    import metaworld_ml45 as bench
+
+    mode = bench.dataclasses.replace(bench.MODES["large"], finetune_variants=("no_decoder_l1", "no_offset_loss"))
+    assert bench.finetune_keys("quest_history5", mode) == ["fewshot", "no_decoder_l1"]
+    assert bench.finetune_keys("quest_vqbet", mode) == ["fewshot", "no_offset_loss"]
+    assert bench.finetune_keys("diffusion", mode) == ["fewshot"]
+    checkpoint = Path("run/pretrained_model")
+    assert bench.finetune_args("quest_vqbet", checkpoint) == [f"--policy.path={checkpoint}"]
+    assert bench.finetune_args("quest_vqbet", checkpoint, "no_offset_loss")[1:] == ["--policy.offset_loss_weight=0"]
+    assert bench.finetune_args("quest_history5", checkpoint)[1:] == list(bench.QUEST_FINETUNE)
+    assert bench.finetune_args("quest", checkpoint, "no_decoder_l1")[1:] == []
+
+
 def test_a_second_process_waits_for_a_claimed_result_then_reuses_it(tmp_path):
     """Two benchmark processes on one --work-dir: the second neither recomputes nor removes what the first is
     still writing."""
