@@ -187,8 +187,10 @@ FINETUNE_VARIANTS = {
 def finetune_args(name: str, checkpoint: Path, variant: str = "fewshot") -> list[str]:
     """lerobot-train flags of a few-shot run of peer `name` ("fewshot", or one of its FINETUNE_VARIANTS)."""
     if variant != "fewshot":
-        return [f"--policy.path={checkpoint}", *FINETUNE_VARIANTS[variant].flags]
-    return [f"--policy.path={checkpoint}", *(QUEST_FINETUNE if harness.base_peer(name) == "quest" else ())]
+        flags = FINETUNE_VARIANTS[variant].flags
+    else:
+        flags = QUEST_FINETUNE if harness.base_peer(name) == "quest" else ()
+    return [f"--policy.path={checkpoint}", *flags]
 
 
 PEERS = ("quest", "quest_vqbet", "diffusion")
