@@ -248,6 +248,16 @@ def steps_per_epoch(root: Path, batch_size: int) -> int:
     return -(-dataset_frames(root) // batch_size)
 
 
+def override_fields(policy_cfg, overrides: dict) -> None:
+    """Set config fields as `--policy.<field>=...` would; a field the config has not is an error, not a new
+    attribute that nothing reads."""
+    fields = {f.name for f in dataclasses.fields(policy_cfg)}
+    for field_name, value in overrides.items():
+        if field_name not in fields:
+            raise ValueError(f"{type(policy_cfg).__name__} has no field {field_name!r} (policy override)")
+        setattr(policy_cfg, field_name, value)
+
+
 def evaluate(policy_dir: Path, env_cfg, n_episodes: int, batch_size: int, seed: int,
              episode_data: bool = False, policy_overrides: dict | None = None) -> dict:
     """LeRobot's evaluation of a saved policy (as `lerobot-eval`, minus its 10 rendered videos).
@@ -268,8 +278,7 @@ def evaluate(policy_dir: Path, env_cfg, n_episodes: int, batch_size: int, seed: 
     policy_cfg = PreTrainedConfig.from_pretrained(policy_dir)
     policy_cfg.pretrained_path = policy_dir
     policy_cfg.device = "cpu"
-    for field_name, value in (policy_overrides or {}).items():
-        setattr(policy_cfg, field_name, value)
+    override_fields(policy_cfg, policy_overrides or {})
     envs = make_env(env_cfg, n_envs=batch_size, use_async_envs=False)
     policy = make_policy(cfg=policy_cfg, env_cfg=env_cfg)
     policy.eval()

@@ -177,10 +177,18 @@ FINETUNE_VARIANTS = {
     # preset's (quest_cpu.yaml: 5e-4). quest_vqbet fine-tunes at its own 5.5e-5.
     "authors_lr": FinetuneVariant("quest", "fine-tuned at the authors' lr 1e-4 (the rest: the preset's 5e-4)",
                                   (*QUEST_FINETUNE, "--policy.optimizer_lr=1e-4")),
+    # The decoder's L1 ten times heavier, as heavy as quest_vqbet's offset loss (weight 100 on the same normalised
+    # actions): does quest transfer better when its per-action correction weighs as much?
+    "decoder_l1_100": FinetuneVariant("quest", "decoder L1 weight 100 (the rest: 10)",
+                                      ("--policy.decoder_l1_weight=100",)),
     # quest_vqbet's per-action correction, its offset head, kept as pretrained: the counterpart of quest's frozen
     # decoder (is fine-tuning it what makes quest_vqbet transfer better?).
     "no_offset_loss": FinetuneVariant("quest_vqbet", "offset head not fine-tuned (offset loss 0)",
                                       ("--policy.offset_loss_weight=0",)),
+    # The other half of that question: the GPT (and observation encoder) kept as pretrained, the code and offset
+    # heads fine-tuned. Near the whole model's success: the heads' new corrections carry the transfer.
+    "heads_only": FinetuneVariant("quest_vqbet", "only the code and offset heads fine-tuned (GPT frozen)",
+                                  ("--policy.stage2_trains=heads",)),
 }
 
 

@@ -54,6 +54,14 @@ LEROBOT_PEER_ARGS = {
 }
 IMAGE_ARGS = {"diffusion": ("--policy.crop_shape=[84,84]",)}
 ABLATIONS = sorted(harness.VARIANTS)  # variants of quest, run only when named with --peers
+# Inference-time changes (`--inference-variants`): a peer's last checkpoint evaluated again on the same episodes
+# with config fields set as `lerobot-eval --policy.<field>=...` would; the peer named first is the one it applies
+# to (its variants included).
+INFERENCE_VARIANTS = {
+    "replan_every_step": ("quest", {"n_action_steps": 1}),  # quest_pusht.yaml: a new plan every 4 of 16 actions
+    "greedy": ("quest", {"top_k": 1}),  # quest_pusht.yaml: top-5 sampling of each code at temperature 1
+    "greedy_replan_every_step": ("quest", {"top_k": 1, "n_action_steps": 1}),
+}
 
 
 @dataclass(frozen=True)
@@ -103,8 +111,9 @@ def peer_args(peer: str, setting: str, tokenizer_steps: int) -> list[str]:
     return [*LEROBOT_PEER_ARGS[peer], *(IMAGE_ARGS.get(peer, ()) if setting == "image" else ())]
 
 
-def evaluate(checkpoint: Path, setting: str, mode: Mode) -> dict[str, float]:
-    """LeRobot's evaluation on `--env.type=pusht`, cached beside the checkpoint (a kept work dir reuses it)."""
+def evaluate(checkpoint: Path, setting: str, mode: Mode, overrides: dict | None = None) -> dict[str, float]:
+    """LeRobot's evaluation on `--env.type=pusht`, cached beside the checkpoint (a kept work dir reuses it);
+    `overrides`: policy config fields set for the evaluation."""
     from lerobot.envs.configs import PushtEnv
 
     # The env renders 96x96 frames whatever its config says; declare that size (LeRobot's default claims 384).
@@ -113,7 +122,7 @@ def evaluate(checkpoint: Path, setting: str, mode: Mode) -> dict[str, float]:
 
     def run() -> dict[str, float]:
         info = harness.evaluate(checkpoint, env, mode.episodes, batch_size=mode.eval_batch, seed=EVAL_SEED,
-                                episode_data=True)
+                                episode_data=True, policy_overrides=overrides)
         episodes = info["episodes"]
         index, rewards = episodes["episode_index"].numpy(), episodes["next.reward"].numpy()
         final = [float(rewards[index == e][-1]) for e in range(mode.episodes)]
@@ -122,11 +131,13 @@ def evaluate(checkpoint: Path, setting: str, mode: Mode) -> dict[str, float]:
                 "pc_success": aggregated["pc_success"], "avg_max_reward": aggregated["avg_max_reward"],
                 "eval_s": aggregated["eval_s"]}
 
+    suffix = f"_{harness.digest(overrides)}" if overrides else ""
     return harness.cached_json(
-        checkpoint.parent / f"pusht_eval_{mode.episodes}x{mode.episode_length}_seed{EVAL_SEED}.json", run)
+        checkpoint.parent / f"pusht_eval_{mode.episodes}x{mode.episode_length}_seed{EVAL_SEED}{suffix}.json", run)
 
 
-def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: int) -> dict:
+def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: int,
+             inference_variants: tuple[str, ...] = ()) -> dict:
     two_stage = harness.base_peer(peer) in ("quest", "quest_vqbet", "vqbet")
     budget = mode.tokenizer_epochs + mode.prior_epochs
     epochs = min(budget, mode.max_epochs.get(setting, {}).get(peer, budget))
@@ -138,13 +149,20 @@ def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: i
     trained = harness.train(peer_args(peer, setting, tokenizer_steps), data, out, total, mode.batch_size, SEED,
                             save_freq=mode.curve_every * spe or None, num_workers=mode.num_workers)
     curve, last = {}, {}
-    for step, checkpoint in harness.checkpoints(out).items():
+    checkpoints = harness.checkpoints(out)
+    for step, checkpoint in checkpoints.items():
         epoch = round(step / spe, 2)
         if step > tokenizer_steps or step == total:
             last = evaluate(checkpoint, setting, mode)
             curve[epoch] = last
             print(f"    {setting} {peer} after {epoch} epochs: {last}", flush=True)
-    return {"epochs": epochs, "train": vars(trained), "metrics": last, "curve": curve}
+    inference = {}
+    for variant in inference_variants:
+        base, overrides = INFERENCE_VARIANTS[variant]
+        if harness.base_peer(peer) == base:
+            inference[variant] = evaluate(checkpoints[max(checkpoints)], setting, mode, overrides)
+            print(f"    {setting} {peer}, {variant}: {inference[variant]}", flush=True)
+    return {"epochs": epochs, "train": vars(trained), "metrics": last, "curve": curve, "inference": inference}
 
 
 def markdown(meta: dict, mode: Mode, results: dict) -> str:
@@ -163,6 +181,13 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
                 for peer, r in peers.items()]
         lines += harness.md_table(["peer", "epochs", "final coverage", "max coverage", "pc_success",
                                    "train wall (min)", "update (s)"], rows)
+        rows = [[peer, variant, json.dumps(INFERENCE_VARIANTS[variant][1]), m["final_coverage"], m["max_coverage"],
+                 m["pc_success"]] for peer, r in peers.items() for variant, m in r.get("inference", {}).items()]
+        if rows:
+            lines += ["", "The last checkpoints evaluated again with inference changes (same weights, same episodes):",
+                      ""]
+            lines += harness.md_table(["peer", "variant", "policy fields", "final coverage", "max coverage",
+                                       "pc_success"], rows)
         epochs = sorted({float(e) for r in peers.values() for e in r["curve"]})
         for metric in ("final_coverage", "pc_success") if len(epochs) > 1 else ():
             lines += ["", f"{metric.replace('_', ' ')} against training epochs:", ""]
@@ -242,6 +267,8 @@ def main() -> None:
     parser.add_argument("--max-image-epochs", type=int, help="cap LeRobot's image peers (vqbet, diffusion, act)")
     parser.add_argument("--peers", nargs="+", choices=sorted({p for ps in PEERS.values() for p in ps}) + ABLATIONS,
                         help="default: every peer of each setting; ablations (variants of quest) when named")
+    parser.add_argument("--inference-variants", nargs="+", choices=sorted(INFERENCE_VARIANTS), default=(),
+                        help="also evaluate the last checkpoints of the peers they apply to with these changes")
     parser.add_argument("--work-dir", type=Path, help="keep datasets, runs and evaluations here (default: temp dir)")
     parser.add_argument("--name", help="results file name (default: pusht[_<mode>])")
     args = parser.parse_args()
@@ -260,7 +287,8 @@ def main() -> None:
             frames = harness.dataset_frames(data)
             spe = harness.steps_per_epoch(data, mode.batch_size)
             peers = [p for p in (*PEERS[setting], *ABLATIONS) if p in (args.peers or PEERS[setting])]
-            results[setting] = {peer: run_peer(peer, setting, data, work, mode, spe) for peer in peers}
+            results[setting] = {peer: run_peer(peer, setting, data, work, mode, spe, tuple(args.inference_variants))
+                                for peer in peers}
         meta = harness.machine_info(mode=args.mode, seed=SEED, eval_seed=EVAL_SEED, frames=frames, expert=expert,
                                     video_backend=harness.video_backend(), **vars(mode))
         harness.write_results(args.results_dir, name, meta, {"results": results}, markdown(meta, mode, results))

@@ -119,6 +119,24 @@ def test_a_few_shot_variant_runs_for_the_peer_it_names_only():
     assert bench.finetune_args("quest", checkpoint, "no_decoder_l1")[1:] == []
 
 
+def test_every_inference_variant_sets_fields_its_peer_has():
+    """An evaluation override with a misspelt field would add an attribute nothing reads, and the 'variant' would
+    repeat the unchanged policy's numbers."""
+    sys.path.insert(0, str(BENCHMARKS))
+    import harness
+    import pusht as bench
+    from lerobot.configs.policies import PreTrainedConfig
+
+    import lerobot_policy_quest  # noqa: F401  (registers the policy types)
+
+    for peer, overrides in bench.INFERENCE_VARIANTS.values():
+        config = PreTrainedConfig.get_choice_class(peer)()
+        harness.override_fields(config, overrides)
+        assert all(getattr(config, name) == value for name, value in overrides.items())
+    with pytest.raises(ValueError, match="'topk'"):
+        harness.override_fields(PreTrainedConfig.get_choice_class("quest")(), {"topk": 1})
+
+
 def test_a_second_process_waits_for_a_claimed_result_then_reuses_it(tmp_path):
     """Two benchmark processes on one --work-dir: the second neither recomputes nor removes what the first is
     still writing."""
@@ -178,9 +196,12 @@ def test_pusht_benchmark_smoke(tmp_path):
     tested); a second call with the same kept work dir reuses every recording, run and evaluation."""
     args = ["--peers", "quest", "vqbet", "--demos", "1", "--tokenizer-epochs", "1", "--prior-epochs", "1",
             "--curve-every", "1", "--episodes", "1", "--episode-length", "5", "--eval-batch", "1",
-            "--work-dir", str(tmp_path / "work")]
+            "--inference-variants", "greedy", "--work-dir", str(tmp_path / "work")]
     out = _run("pusht.py", tmp_path, *args)
     assert set(out["results"]["state"]) == {"quest"} and set(out["results"]["image"]) == {"quest", "vqbet"}
+    # An inference variant re-evaluates the last checkpoint of the peer it names, and only that one.
+    assert set(out["results"]["image"]["quest"]["inference"]) == {"greedy"}
+    assert out["results"]["image"]["vqbet"]["inference"] == {}
     # The tokenizer-stage checkpoint (epoch 1) of a two-stage peer is not evaluated; the last one is.
     assert list(out["results"]["image"]["quest"]["curve"]) == ["2.0"]
     assert "successful" in out["meta"]["expert"]

@@ -93,6 +93,27 @@ def test_autoregressive_secondary_codes_train_and_sample():
     assert policy.predict_action_chunk(observation(STATE, steps=N_OBS)).shape == (2, CHUNK, 3)
 
 
+def test_stage2_trains_heads_trains_the_code_and_offset_heads_only():
+    """Fine-tuning with stage2_trains="heads" changes the heads' weights and nothing before them, the tokenizer
+    having trained in stage 1 as usual."""
+    policy = tiny_policy(STATE, tokenizer_steps=1, stage2_trains="heads")
+    batch = training_batch(STATE)
+    train_steps(policy, batch, 1)  # stage 1: the tokenizer trains
+    before = {name: p.detach().clone() for name, p in policy.named_parameters()}
+    assert train_steps(policy, batch, 2)[-1]["stage"] == 2
+    changed = {name for name, p in policy.named_parameters() if not torch.equal(p, before[name])}
+    assert changed and all(name.startswith("heads.") for name in changed)
+    assert any(name.startswith("heads.offset_head") for name in changed)
+    everything = tiny_policy(STATE, tokenizer_steps=1)
+    train_steps(everything, batch, 1)
+    before = {name: p.detach().clone() for name, p in everything.named_parameters()}
+    train_steps(everything, batch, 1)
+    changed = {name for name, p in everything.named_parameters() if not torch.equal(p, before[name])}
+    assert {"gpt", "observation_encoder", "heads"} <= {name.split(".")[0] for name in changed}
+    with pytest.raises(ValueError, match="stage2_trains"):
+        tiny_policy(STATE, stage2_trains="gpt")
+
+
 def test_padded_window_positions_do_not_count():
     policy = tiny_policy(STATE)
     train_steps(policy, training_batch(STATE), 1)  # stage 1 (initialises the codebooks)

@@ -28,6 +28,7 @@ from lerobot_quest.policies.two_stage import TwoStageConfig
 from lerobot_quest.tokenizers import ActionTokenizerConfig, ResidualVQTokenizerConfig
 
 OBSERVATION_TYPES = (FeatureType.VISUAL, FeatureType.STATE, FeatureType.ENV)
+STAGE2_TRAINS = ("all", "heads")
 
 
 @PreTrainedConfig.register_subclass("quest_vqbet")
@@ -85,6 +86,12 @@ class QuestVQBeTConfig(TwoStageConfig):
     # training (the authors: 1; LeRobot's vqbet: 0.1). 0 takes the most likely code.
     temperature: float = 1.0
 
+    # ---- few-shot fine-tuning ----
+    # What stage 2 trains: "all" (observation and goal encoders, GPT and heads) or "heads" (the code and offset
+    # heads only: fine-tuning that keeps the pretrained GPT's features, and so tells whether the heads' new
+    # corrections or the GPT's adaptation carry a transfer).
+    stage2_trains: str = "all"
+
     # ---- optimisation ----
     # AdamW for the GPT and heads (the authors: 5.5e-5, weight decay 2e-4) and for the tokenizer in stage 1
     # (the authors' VQ-VAE: 1e-3, 1e-4); both follow the two-stage schedule, constant at min_lr_ratio 1.
@@ -109,6 +116,8 @@ class QuestVQBeTConfig(TwoStageConfig):
             raise ValueError(f"policy.crop_ratio must be in (0, 1], got {self.crop_ratio}")
         if self.temperature < 0:
             raise ValueError(f"policy.temperature must be >= 0 (0 = most likely code), got {self.temperature}")
+        if self.stage2_trains not in STAGE2_TRAINS:
+            raise ValueError(f"policy.stage2_trains must be one of {STAGE2_TRAINS}, got {self.stage2_trains!r}")
         for name in ("focal_gamma", "code_loss_weight", "beta", "offset_loss_weight"):
             if getattr(self, name) < 0:
                 raise ValueError(f"policy.{name} must be >= 0, got {getattr(self, name)}")

@@ -159,6 +159,9 @@ class QuestVQBeTPolicy(TwoStageMixin, PreTrainedPolicy):
         self.heads = CodeHeads(config.gpt_output_dim, n_tokens, codebook_size,
                                config.chunk_size * self.tokenizer.action_dim, config.head_hidden_dims,
                                config.autoregressive_codes)
+        if config.stage2_trains == "heads":  # everything before the heads keeps its pretrained weights
+            self.requires_grad_(False)
+            self.heads.requires_grad_(True)
         layers = self.tokenizer.token_layers
         self.register_buffer("primary_tokens", torch.tensor(layers) == 0, persistent=False)
         self.reset()
