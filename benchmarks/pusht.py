@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import statistics
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,10 +58,10 @@ ABLATIONS = sorted(harness.VARIANTS)  # variants of quest, run only when named w
 # Inference-time changes (`--inference-variants`): a peer's last checkpoint evaluated again on the same episodes
 # with config fields set as `lerobot-eval --policy.<field>=...` would; the peer named first is the one it applies
 # to (its variants included).
+# quest_pusht.yaml plans 16 actions and executes 4 (replan_every_4), sampling each code among its 5 likeliest (top_5).
 INFERENCE_VARIANTS = {
-    "replan_every_step": ("quest", {"n_action_steps": 1}),  # quest_pusht.yaml: a new plan every 4 of 16 actions
-    "greedy": ("quest", {"top_k": 1}),  # quest_pusht.yaml: top-5 sampling of each code at temperature 1
-    "greedy_replan_every_step": ("quest", {"top_k": 1, "n_action_steps": 1}),
+    **{f"replan_every_{n}": ("quest", {"n_action_steps": n}) for n in (1, 2, 8, 16)},
+    **{f"top_{k}": ("quest", {"top_k": k}) for k in (1, 2, 10, 50)},
 }
 
 
@@ -127,7 +128,9 @@ def evaluate(checkpoint: Path, setting: str, mode: Mode, overrides: dict | None 
         index, rewards = episodes["episode_index"].numpy(), episodes["next.reward"].numpy()
         final = [float(rewards[index == e][-1]) for e in range(mode.episodes)]
         aggregated = info["aggregated"]
-        return {"final_coverage": sum(final) / len(final), "max_coverage": aggregated["avg_max_reward"],
+        sem = statistics.stdev(final) / len(final) ** 0.5 if len(final) > 1 else None
+        return {"final_coverage": statistics.mean(final), "final_coverage_sem": sem,
+                "max_coverage": aggregated["avg_max_reward"],
                 "pc_success": aggregated["pc_success"], "avg_max_reward": aggregated["avg_max_reward"],
                 "eval_s": aggregated["eval_s"]}
 
@@ -176,18 +179,19 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
              f"max = its best step (VQ-BeT's metrics). Video decoding: {meta['video_backend']}.", ""]
     for setting, peers in results.items():
         lines += [f"## {setting.capitalize()} PushT (`--env.obs_type={SETTINGS[setting]}`)", ""]
-        rows = [[peer, r["epochs"], r["metrics"]["final_coverage"], r["metrics"]["max_coverage"],
-                 r["metrics"]["pc_success"], r["train"]["wall_s"] / 60, r["train"]["update_s"]]
-                for peer, r in peers.items()]
-        lines += harness.md_table(["peer", "epochs", "final coverage", "max coverage", "pc_success",
-                                   "train wall (min)", "update (s)"], rows)
-        rows = [[peer, variant, json.dumps(INFERENCE_VARIANTS[variant][1]), m["final_coverage"], m["max_coverage"],
-                 m["pc_success"]] for peer, r in peers.items() for variant, m in r.get("inference", {}).items()]
+        rows = [[peer, r["epochs"], r["metrics"]["final_coverage"], r["metrics"].get("final_coverage_sem"),
+                 r["metrics"]["max_coverage"], r["metrics"]["pc_success"], r["train"]["wall_s"] / 60,
+                 r["train"]["update_s"]] for peer, r in peers.items()]
+        lines += harness.md_table(["peer", "epochs", "final coverage", "± s.e. (over episodes)", "max coverage",
+                                   "pc_success", "train wall (min)", "update (s)"], rows)
+        rows = [[peer, variant, json.dumps(INFERENCE_VARIANTS[variant][1]), m["final_coverage"],
+                 m.get("final_coverage_sem"), m["max_coverage"], m["pc_success"]]
+                for peer, r in peers.items() for variant, m in r.get("inference", {}).items()]
         if rows:
-            lines += ["", "The last checkpoints evaluated again with inference changes (same weights, same episodes):",
-                      ""]
-            lines += harness.md_table(["peer", "variant", "policy fields", "final coverage", "max coverage",
-                                       "pc_success"], rows)
+            lines += ["", "The last checkpoints evaluated again with inference changes (same weights, same episodes; "
+                      "the row above is the preset's):", ""]
+            lines += harness.md_table(["peer", "variant", "policy fields", "final coverage", "± s.e.",
+                                       "max coverage", "pc_success"], rows)
         epochs = sorted({float(e) for r in peers.values() for e in r["curve"]})
         for metric in ("final_coverage", "pc_success") if len(epochs) > 1 else ():
             lines += ["", f"{metric.replace('_', ' ')} against training epochs:", ""]

@@ -196,11 +196,11 @@ def test_pusht_benchmark_smoke(tmp_path):
     tested); a second call with the same kept work dir reuses every recording, run and evaluation."""
     args = ["--peers", "quest", "vqbet", "--demos", "1", "--tokenizer-epochs", "1", "--prior-epochs", "1",
             "--curve-every", "1", "--episodes", "1", "--episode-length", "5", "--eval-batch", "1",
-            "--inference-variants", "greedy", "--work-dir", str(tmp_path / "work")]
+            "--inference-variants", "top_1", "--work-dir", str(tmp_path / "work")]
     out = _run("pusht.py", tmp_path, *args)
     assert set(out["results"]["state"]) == {"quest"} and set(out["results"]["image"]) == {"quest", "vqbet"}
     # An inference variant re-evaluates the last checkpoint of the peer it names, and only that one.
-    assert set(out["results"]["image"]["quest"]["inference"]) == {"greedy"}
+    assert set(out["results"]["image"]["quest"]["inference"]) == {"top_1"}
     assert out["results"]["image"]["vqbet"]["inference"] == {}
     # The tokenizer-stage checkpoint (epoch 1) of a two-stage peer is not evaluated; the last one is.
     assert list(out["results"]["image"]["quest"]["curve"]) == ["2.0"]
