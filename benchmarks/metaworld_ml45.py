@@ -181,6 +181,10 @@ FINETUNE_VARIANTS = {
     # actions): does quest transfer better when its per-action correction weighs as much?
     "decoder_l1_100": FinetuneVariant("quest", "decoder L1 weight 100 (the rest: 10)",
                                       ("--policy.decoder_l1_weight=100",)),
+    # The decoder L1's gradient passed to the prior too (straight-through), as quest_vqbet's offset loss reaches
+    # its GPT: the one thing quest_vqbet's fine-tuning has that quest's has not (heads_only, BENCHMARKS.md).
+    "decoder_l1_to_prior": FinetuneVariant("quest", "decoder L1 also trains the prior (straight-through codes)",
+                                           (*QUEST_FINETUNE, "--policy.decoder_l1_to_prior=true")),
     # quest_vqbet's per-action correction, its offset head, kept as pretrained: the counterpart of quest's frozen
     # decoder (is fine-tuning it what makes quest_vqbet transfer better?).
     "no_offset_loss": FinetuneVariant("quest_vqbet", "offset head not fine-tuned (offset loss 0)",

@@ -167,6 +167,26 @@ def test_stage2_trains_task_trains_the_task_embedding_and_the_decoder_only():
         tiny_policy(STATE, stage2_trains="task", task_encoder="none")
 
 
+def test_decoder_l1_to_prior_gives_the_prior_the_l1_gradient():
+    """The paper's decoder L1 changes no gradient of the prior (its sampled codes are detached); with
+    decoder_l1_to_prior it does, through the straight-through code vectors."""
+    batch = training_batch(STATE)
+    grads = {}
+    for name, overrides in {"ce": {}, "l1": dict(decoder_l1_weight=10.0),
+                            "to_prior": dict(decoder_l1_weight=10.0, decoder_l1_to_prior=True)}.items():
+        policy = tiny_policy(STATE, tokenizer_steps=0, **overrides)
+        loss, metrics = policy.forward(batch)
+        assert metrics["stage"] == 2
+        loss.backward()
+        grads[name] = policy.prior.head.weight.grad.clone()
+    assert torch.equal(grads["ce"], grads["l1"])
+    assert not torch.allclose(grads["ce"], grads["to_prior"])
+    with pytest.raises(ValueError, match="decoder_l1_to_prior needs"):
+        tiny_policy(STATE, decoder_l1_to_prior=True)
+    with pytest.raises(ValueError, match="decoder_l1_to_prior needs"):
+        tiny_policy(STATE, decoder_l1_weight=10.0, decoder_l1_to_prior=True, tokenizer=tiny_rvq())
+
+
 def test_decoder_l1_on_encoded_codes_adds_the_reconstruction_of_the_demonstration():
     """"sampled+encoded" averages Eq. 7's loss with the decoder's reconstruction of the demonstration's own codes."""
     batch = training_batch(STATE)

@@ -71,6 +71,11 @@ class QuestConfig(TwoStageConfig):
     # "sampled+encoded" (also the tokenizer encoder's own codes of the demonstration, the reconstruction the
     # fine-tuned decoder would give if the prior were exact; the two losses averaged).
     decoder_l1_codes: str = "sampled"
+    # Not in the paper: also pass that L1's gradient to the prior through the sampled codes (straight-through:
+    # their code vectors get the gradient of the vectors' expectation under the prior's softmax), so the prior
+    # learns new tasks from their actions as well as from the code cross-entropy, as quest_vqbet's GPT does from
+    # its offset loss. FSQ tokenizers only (a code's vector there does not depend on the other codes).
+    decoder_l1_to_prior: bool = False
     # What stage 2 trains: "all" (the observation encoder, the task encoder and the prior) or "task" (the task
     # encoder only: few-shot fine-tuning that keeps the pretrained prior and gives the new tasks their own
     # embedding rows; the decoder still trains with decoder_l1_weight > 0).
@@ -91,6 +96,9 @@ class QuestConfig(TwoStageConfig):
         if self.decoder_l1_codes not in DECODER_L1_CODES:
             raise ValueError(f"policy.decoder_l1_codes must be one of {DECODER_L1_CODES}, got "
                              f"{self.decoder_l1_codes!r}")
+        if self.decoder_l1_to_prior and (self.decoder_l1_weight <= 0 or self.tokenizer.type != "fsq"):
+            raise ValueError("policy.decoder_l1_to_prior needs policy.decoder_l1_weight > 0 and an fsq tokenizer, "
+                             f"got weight {self.decoder_l1_weight} and a {self.tokenizer.type!r} tokenizer")
         if self.stage2_trains not in STAGE2_TRAINS:
             raise ValueError(f"policy.stage2_trains must be one of {STAGE2_TRAINS}, got {self.stage2_trains!r}")
         if self.stage2_trains == "task" and self.task_encoder == "none":

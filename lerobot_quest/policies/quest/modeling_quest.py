@@ -162,15 +162,25 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
         """Paper Eq. 7: decode codes sampled from the prior and regress them onto the demonstration (with
         decoder_l1_codes="sampled+encoded", the demonstration's own `codes` too, the two averaged).
 
-        Gradients reach only the tokenizer's decoder layers (sampling is not differentiable).
+        Gradients reach only the tokenizer's decoder layers (sampling is not differentiable), and with
+        decoder_l1_to_prior the prior, through the expectation of the sampled codes' vectors.
         """
-        sampled = torch.multinomial(logits.detach().flatten(0, 1).float().softmax(-1), 1).view(logits.shape[:2])
-        decoded = [sampled, codes] if self.config.decoder_l1_codes == "sampled+encoded" else [sampled]
+        probs = logits.float().softmax(-1)
+        sampled = torch.multinomial(probs.detach().flatten(0, 1), 1).view(logits.shape[:2])
         target = self.tokenizer.normalize(actions)
         valid = None if action_is_pad is None else (~action_is_pad).float()
+        if self.config.decoder_l1_to_prior:
+            table = self.tokenizer.codes_to_latents(torch.arange(probs.shape[-1], device=probs.device)[:, None])
+            expected = probs @ table[:, 0]  # (B, n, dim): the sampled vectors' value, the expectation's gradient
+            latents = self.tokenizer.codes_to_latents(sampled) + expected - expected.detach()
+            decoded = [self.tokenizer.decode_latents(latents).float()]
+        else:
+            decoded = [self.tokenizer.normalize(self.tokenizer.decode(sampled))]
+        if self.config.decoder_l1_codes == "sampled+encoded":
+            decoded.append(self.tokenizer.normalize(self.tokenizer.decode(codes)))
         losses = []
-        for chunk_codes in decoded:
-            error = (self.tokenizer.normalize(self.tokenizer.decode(chunk_codes)) - target).abs().mean(-1)
+        for chunk in decoded:
+            error = (chunk - target).abs().mean(-1)
             losses.append(error.mean() if valid is None else (error * valid).sum() / valid.sum().clamp(min=1))
         return sum(losses) / len(losses)
 
