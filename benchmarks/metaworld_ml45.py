@@ -190,7 +190,7 @@ FINETUNE_VARIANTS = {
     "no_offset_loss": FinetuneVariant("quest_vqbet", "offset head not fine-tuned (offset loss 0)",
                                       ("--policy.offset_loss_weight=0",)),
     # The other half of that question: the GPT (and observation encoder) kept as pretrained, the code and offset
-    # heads fine-tuned. Near the whole model's success: the heads' new corrections carry the transfer.
+    # heads fine-tuned: how much of the transfer do the heads' new corrections carry alone?
     "heads_only": FinetuneVariant("quest_vqbet", "only the code and offset heads fine-tuned (GPT frozen)",
                                   ("--policy.stage2_trains=heads",)),
 }

@@ -63,9 +63,9 @@ class QuestConfig(TwoStageConfig):
     # ---- few-shot fine-tuning ----
     # Weight of the L1 loss between actions decoded from sampled predicted codes and the demonstration (paper
     # Eq. 7, 10 for LIBERO few-shot). Above 0, the tokenizer's decoder layers are fine-tuned in stage 2. Under
-    # AdamW its size hardly matters: the decoder gets no other gradient, the sampled codes pass none to the prior,
-    # and Adam's steps do not scale with the gradient (100 and 10 gave the same losses, BENCHMARKS.md), unless the
-    # total gradient norm reaches optimizer_grad_clip_norm.
+    # AdamW its size hardly matters: the decoder gets no other gradient, the sampled codes pass none to the prior
+    # (unless decoder_l1_to_prior), and Adam's steps do not scale with the gradient (100 and 10 gave the same
+    # losses, BENCHMARKS.md), unless the total gradient norm reaches optimizer_grad_clip_norm.
     decoder_l1_weight: float = 0.0
     # Which codes that L1 loss decodes: "sampled" (the paper's: codes sampled from the prior's predictions) or
     # "sampled+encoded" (also the tokenizer encoder's own codes of the demonstration, the reconstruction the
