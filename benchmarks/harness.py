@@ -64,6 +64,11 @@ VARIANTS = {
     # The prior as deep as quest_vqbet's (6 layers; quest_cpu.yaml: 3): on 45 MetaWorld tasks quest_vqbet's multitask
     # success was 15 points higher at the same epochs.
     "quest_6layers": ("quest", ("--policy.n_layers=6",)),
+    # VQ-BeT's offset head given to QueST (not in the paper): a continuous correction of the decoded chunk from the
+    # prior's view of the observation, whose L1 also trains the prior; quest_vqbet's few-shot success rests on its
+    # offset head adapting (no_offset_loss, BENCHMARKS.md). At quest_vqbet's weight 100 and at 10.
+    "quest_offset": ("quest", ("--policy.offset_head=true",)),
+    "quest_offset10": ("quest", ("--policy.offset_head=true", "--policy.offset_loss_weight=10")),
 }
 
 

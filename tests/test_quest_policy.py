@@ -187,6 +187,44 @@ def test_decoder_l1_to_prior_gives_the_prior_the_l1_gradient():
         tiny_policy(STATE, decoder_l1_weight=10.0, decoder_l1_to_prior=True, tokenizer=tiny_rvq())
 
 
+def test_offset_head_trains_with_the_prior_and_corrects_the_decoded_chunk(tmp_path):
+    """The offset L1 reaches the offset head, the prior's layers and the observation encoder (not the code head),
+    and at inference the head's correction is all that separates the chunk from the decoded codes."""
+    batch = training_batch(STATE)
+    grads = {}
+    for name, head in (("ce", False), ("offset", True)):
+        policy = tiny_policy(STATE, tokenizer_steps=0, offset_head=head, offset_hidden_dims=[16])
+        loss, metrics = policy.forward(batch)
+        assert metrics["stage"] == 2
+        loss.backward()
+        grads[name] = {n: p.grad.clone() for n, p in policy.named_parameters() if p.grad is not None}
+    assert metrics["offset_l1"] > 0 and metrics["decoded_l1"] > 0
+    assert torch.equal(grads["ce"]["prior.head.weight"], grads["offset"]["prior.head.weight"])
+    for shared in ("prior.transformer.", "observation_encoder."):
+        assert any(not torch.allclose(g, grads["offset"][n]) for n, g in grads["ce"].items() if n.startswith(shared))
+    assert grads["offset"]["offset_head.0.weight"].abs().sum() > 0
+
+    policy = policy.eval()
+    plain = tiny_policy(STATE, tokenizer_steps=0).eval()
+    plain.load_state_dict({k: v for k, v in policy.state_dict().items() if not k.startswith("offset_head.")})
+    obs = observation(STATE, time_axis=True)
+
+    def chunk(p: QuestPolicy, **kwargs) -> Tensor:
+        torch.manual_seed(3)
+        return p.predict_action_chunk(obs, **kwargs)
+
+    corrected = chunk(policy)
+    assert not torch.allclose(corrected, chunk(plain))
+    assert torch.equal(chunk(policy, n_steps=4), corrected[:, :4])
+    policy.save_pretrained(tmp_path / "ckpt")
+    assert torch.equal(chunk(QuestPolicy.from_pretrained(tmp_path / "ckpt").eval()), corrected)
+    torch.nn.init.zeros_(policy.offset_head[-1].weight)
+    torch.nn.init.zeros_(policy.offset_head[-1].bias)
+    assert torch.allclose(chunk(policy), chunk(plain), atol=1e-6)
+    with pytest.raises(ValueError, match="offset_loss_weight"):
+        tiny_policy(STATE, offset_head=True, offset_loss_weight=0.0)
+
+
 def test_decoder_l1_on_encoded_codes_adds_the_reconstruction_of_the_demonstration():
     """"sampled+encoded" averages Eq. 7's loss with the decoder's reconstruction of the demonstration's own codes."""
     batch = training_batch(STATE)

@@ -76,6 +76,16 @@ class QuestConfig(TwoStageConfig):
     # learns new tasks from their actions as well as from the code cross-entropy, as quest_vqbet's GPT does from
     # its offset loss. FSQ tokenizers only (a code's vector there does not depend on the other codes).
     decoder_l1_to_prior: bool = False
+    # Not in the paper: VQ-BeT's continuous correction given to QueST. An MLP from the prior's output at <start> (the
+    # observation and task as the prior sees them) and the decoded chunk of codes sampled from the prior's
+    # predictions to an offset added to that chunk (normalised actions), trained in stage 2 (pretraining and
+    # fine-tuning) with an L1 loss on the corrected chunk; its gradient also reaches the prior and the observation
+    # encoder, as VQ-BeT's offset loss reaches its GPT. The whole chunk is sampled at every replan.
+    offset_head: bool = False
+    # Weight of that L1 loss (quest_vqbet's offset_loss_weight on the same normalised actions: 100).
+    offset_loss_weight: float = 100.0
+    # Hidden layers of the offset head (quest_vqbet's heads: two of 1024).
+    offset_hidden_dims: list[int] = field(default_factory=lambda: [1024, 1024])
     # What stage 2 trains: "all" (the observation encoder, the task encoder and the prior) or "task" (the task
     # encoder only: few-shot fine-tuning that keeps the pretrained prior and gives the new tasks their own
     # embedding rows; the decoder still trains with decoder_l1_weight > 0).
@@ -99,6 +109,9 @@ class QuestConfig(TwoStageConfig):
         if self.decoder_l1_to_prior and (self.decoder_l1_weight <= 0 or self.tokenizer.type != "fsq"):
             raise ValueError("policy.decoder_l1_to_prior needs policy.decoder_l1_weight > 0 and an fsq tokenizer, "
                              f"got weight {self.decoder_l1_weight} and a {self.tokenizer.type!r} tokenizer")
+        if self.offset_loss_weight <= 0 or any(d < 1 for d in self.offset_hidden_dims):
+            raise ValueError("policy.offset_loss_weight must be > 0 and policy.offset_hidden_dims positive, got "
+                             f"{self.offset_loss_weight} and {self.offset_hidden_dims}")
         if self.stage2_trains not in STAGE2_TRAINS:
             raise ValueError(f"policy.stage2_trains must be one of {STAGE2_TRAINS}, got {self.stage2_trains!r}")
         if self.stage2_trains == "task" and self.task_encoder == "none":

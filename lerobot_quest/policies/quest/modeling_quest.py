@@ -15,6 +15,7 @@ from lerobot.policies.utils import populate_queues
 from torch import Tensor, nn
 
 from lerobot_quest.modules.features import ACTION_KEY, check_finite, check_present, check_shapes
+from lerobot_quest.modules.mlp import mlp
 from lerobot_quest.modules.observation import ObservationEncoder
 from lerobot_quest.modules.task import TaskEmbedding, TextTaskEncoder
 from lerobot_quest.modules.transformer import KVCaches, Transformer, sinusoidal_positions
@@ -42,12 +43,15 @@ class SkillPrior(nn.Module):
     def _start(self, batch_size: int) -> Tensor:
         return self.code_embedding.weight[self.codebook_size].expand(batch_size, 1, -1)
 
+    def hidden(self, context: Tensor, previous: Tensor) -> Tensor:
+        """Outputs (B, n_previous + 1, dim) at <start> and at the `previous` codes (B, n_previous) fed after it."""
+        tokens = torch.cat([self._start(context.shape[0]), self.code_embedding(previous)], dim=1)
+        x = torch.cat([context, tokens], dim=1)
+        return self.transformer(self.embedding_dropout(x + self.position[:, : x.shape[1]]))[:, self.context_len:]
+
     def forward(self, context: Tensor, codes: Tensor) -> Tensor:
         """Teacher-forced logits (B, n_codes, codebook_size) for the codes given the context."""
-        tokens = torch.cat([self._start(codes.shape[0]), self.code_embedding(codes[:, :-1])], dim=1)
-        x = torch.cat([context, tokens], dim=1)
-        h = self.transformer(self.embedding_dropout(x + self.position[:, : x.shape[1]]))
-        return self.head(h[:, self.context_len:])
+        return self.head(self.hidden(context, codes[:, :-1]))
 
     @torch.no_grad()
     def sample(self, context: Tensor, top_k: int, temperature: float, n_codes: int | None = None,
@@ -96,9 +100,14 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
         self.prior = SkillPrior(self.tokenizer.codebook_size, self.tokenizer.tokens_per_chunk, context_len,
                                 config.embed_dim, config.n_layers, config.n_heads, config.dropout,
                                 config.prior_position_embedding)
+        chunk_numel = self.tokenizer.chunk_size * self.tokenizer.action_dim
+        self.offset_head = (mlp(config.embed_dim + chunk_numel, config.offset_hidden_dims, chunk_numel)
+                            if config.offset_head else None)
         if config.stage2_trains == "task":  # the task encoder (new rows included, see from_pretrained) trains alone
             self.observation_encoder.requires_grad_(False)
             self.prior.requires_grad_(False)
+            if self.offset_head is not None:
+                self.offset_head.requires_grad_(False)
         self.reset()
 
     @classmethod
@@ -133,18 +142,44 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
     def _prior_loss(self, batch: dict[str, Tensor], actions: Tensor, action_is_pad: Tensor | None
                     ) -> tuple[Tensor, dict]:
         codes = self._target_codes(actions)
-        logits = self.prior(self._context(batch), codes)
+        h = self.prior.hidden(self._context(batch), codes[:, :-1])
+        logits = self.prior.head(h)
         token_valid = self._valid_tokens(action_is_pad, codes)
         ce = F.cross_entropy(logits.flatten(0, 1).float(), codes.flatten(), reduction="none").view_as(codes)
         loss = (ce * token_valid).sum() / token_valid.sum().clamp(min=1)
         metrics = {"prior_ce": loss.item(),
                    "code_accuracy": ((logits.argmax(-1) == codes).float() * token_valid).sum().item()
                    / token_valid.sum().clamp(min=1).item()}
+        if self.config.decoder_l1_weight == 0 and self.offset_head is None:
+            return loss, metrics
+        probs = logits.float().softmax(-1)
+        sampled = torch.multinomial(probs.detach().flatten(0, 1), 1).view(codes.shape)
         if self.config.decoder_l1_weight > 0:
-            l1 = self._decoder_finetune_l1(logits, codes, actions, action_is_pad)
+            l1 = self._decoder_finetune_l1(probs, sampled, codes, actions, action_is_pad)
             loss = loss + self.config.decoder_l1_weight * l1
             metrics["decoder_l1"] = l1.item()
+        if self.offset_head is not None:
+            with torch.no_grad():
+                decoded = self.tokenizer.normalize(self.tokenizer.decode(sampled))
+            offset_l1 = self._chunk_l1(decoded + self._offsets(h[:, 0], decoded), actions, action_is_pad)
+            loss = loss + self.config.offset_loss_weight * offset_l1
+            metrics["offset_l1"] = offset_l1.item()
+            # L1 of the decoded sampled codes alone: what the offsets improve on.
+            metrics["decoded_l1"] = self._chunk_l1(decoded, actions, action_is_pad).item()
         return loss, metrics
+
+    def _offsets(self, start: Tensor, decoded: Tensor) -> Tensor:
+        """The offset head's correction of a decoded chunk (normalised, B x chunk x A) from the prior's output at
+        <start> (B x dim)."""
+        return self.offset_head(torch.cat([start, decoded.flatten(1)], dim=-1)).view_as(decoded)
+
+    def _chunk_l1(self, chunk: Tensor, actions: Tensor, action_is_pad: Tensor | None) -> Tensor:
+        """Mean L1 of a normalised chunk against the demonstration's, padded steps left out."""
+        error = (chunk - self.tokenizer.normalize(actions)).abs().mean(-1)
+        if action_is_pad is None:
+            return error.mean()
+        valid = (~action_is_pad).float()
+        return (error * valid).sum() / valid.sum().clamp(min=1)
 
     def _tokenizer_modules_tuned_in_stage2(self) -> list[nn.Module]:
         """With decoder_l1_weight > 0, the tokenizer's decoder layers (paper Eq. 7)."""
@@ -157,18 +192,14 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
         starts = torch.tensor(self.tokenizer.token_steps, device=codes.device)
         return (~action_is_pad[:, starts]).float()
 
-    def _decoder_finetune_l1(self, logits: Tensor, codes: Tensor, actions: Tensor, action_is_pad: Tensor | None
-                             ) -> Tensor:
-        """Paper Eq. 7: decode codes sampled from the prior and regress them onto the demonstration (with
-        decoder_l1_codes="sampled+encoded", the demonstration's own `codes` too, the two averaged).
+    def _decoder_finetune_l1(self, probs: Tensor, sampled: Tensor, codes: Tensor, actions: Tensor,
+                             action_is_pad: Tensor | None) -> Tensor:
+        """Paper Eq. 7: decode the codes `sampled` from the prior's predictions `probs` and regress them onto the
+        demonstration (with decoder_l1_codes="sampled+encoded", the demonstration's own `codes` too, averaged).
 
         Gradients reach only the tokenizer's decoder layers (sampling is not differentiable), and with
         decoder_l1_to_prior the prior, through the expectation of the sampled codes' vectors.
         """
-        probs = logits.float().softmax(-1)
-        sampled = torch.multinomial(probs.detach().flatten(0, 1), 1).view(logits.shape[:2])
-        target = self.tokenizer.normalize(actions)
-        valid = None if action_is_pad is None else (~action_is_pad).float()
         if self.config.decoder_l1_to_prior:
             table = self.tokenizer.codes_to_latents(torch.arange(probs.shape[-1], device=probs.device)[:, None])
             expected = probs @ table[:, 0]  # (B, n, dim): the sampled vectors' value, the expectation's gradient
@@ -178,11 +209,7 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
             decoded = [self.tokenizer.normalize(self.tokenizer.decode(sampled))]
         if self.config.decoder_l1_codes == "sampled+encoded":
             decoded.append(self.tokenizer.normalize(self.tokenizer.decode(codes)))
-        losses = []
-        for chunk in decoded:
-            error = (chunk - target).abs().mean(-1)
-            losses.append(error.mean() if valid is None else (error * valid).sum() / valid.sum().clamp(min=1))
-        return sum(losses) / len(losses)
+        return sum(self._chunk_l1(chunk, actions, action_is_pad) for chunk in decoded) / len(decoded)
 
     def _context(self, batch: dict[str, Tensor]) -> Tensor:
         tokens = self.observation_encoder(batch)
@@ -203,7 +230,7 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
         """Sample a chunk (B, chunk_size, action_dim) from observations with a time axis, or from single frames
         (B, ...), which fill the n_obs_steps window as after `reset()` (LeRobot's async policy server sends those);
         with `n_steps`, only its first n_steps actions, predicting only the codes those depend on (the same
-        actions, for less work)."""
+        actions, for less work; with an offset head, which corrects the whole chunk at once, all codes)."""
         check_present(batch, self.observation_encoder.keys, "quest")
         batch = dict(batch)
         for key in self.observation_encoder.keys:
@@ -212,9 +239,15 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
                 batch[key] = value.unsqueeze(1).expand(-1, self.config.n_obs_steps, *value.shape[1:])
         check_shapes(batch, self.config.input_features, self.observation_encoder.keys, lead=2)
         check_finite(batch, self.observation_encoder.keys)
-        n_codes = None if n_steps is None else self.tokenizer.prefix_codes(n_steps)
-        codes = self.prior.sample(self._context(batch), self.config.top_k, self.config.temperature, n_codes)
-        return self.tokenizer.decode(codes, n_steps)
+        context = self._context(batch)
+        if self.offset_head is None:
+            n_codes = None if n_steps is None else self.tokenizer.prefix_codes(n_steps)
+            return self.tokenizer.decode(self.prior.sample(context, self.config.top_k, self.config.temperature,
+                                                           n_codes), n_steps)
+        codes = self.prior.sample(context, self.config.top_k, self.config.temperature)
+        decoded = self.tokenizer.normalize(self.tokenizer.decode(codes))
+        start = self.prior.hidden(context, codes[:, :0])[:, 0]
+        return self.tokenizer.unnormalize(decoded + self._offsets(start, decoded))[:, :n_steps]
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:

@@ -52,20 +52,11 @@ from lerobot.policies.pretrained import PreTrainedPolicy
 from torch import Tensor, nn
 
 from lerobot_quest.modules.features import ACTION_KEY, ENV_STATE_KEY, STATE_KEY, check_finite, check_present
+from lerobot_quest.modules.mlp import mlp
 from lerobot_quest.modules.observation import ObservationEncoder
 from lerobot_quest.modules.transformer import Transformer
 from lerobot_quest.policies.quest_vqbet.configuration_quest_vqbet import QuestVQBeTConfig
 from lerobot_quest.policies.two_stage import TwoStageMixin
-
-
-def mlp(in_dim: int, hidden_dims: list[int], out_dim: int) -> nn.Sequential:
-    """Linear-ReLU stack (the authors' head MLP; their Dropout(0) layers omitted)."""
-    layers: list[nn.Module] = []
-    for hidden in hidden_dims:
-        layers += [nn.Linear(in_dim, hidden), nn.ReLU()]
-        in_dim = hidden
-    layers.append(nn.Linear(in_dim, out_dim))
-    return nn.Sequential(*layers)
 
 
 def focal_loss(logits: Tensor, targets: Tensor, gamma: float) -> Tensor:
