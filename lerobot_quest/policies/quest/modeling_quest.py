@@ -2,6 +2,8 @@
 
 Sequence seen by the prior: [task token?, observation token x n_obs_steps, <start>, z_1 .. z_(n-1)], trained
 with cross-entropy on z_1 .. z_n, where z are the frozen tokenizer's codes of the next `chunk_size` actions.
+With `offset_head` (ours), an MLP reads the prior's output at <start> and the decoded chunk of sampled codes and
+adds a continuous correction to that chunk, as VQ-BeT's offset head does, trained with an L1 loss beside the CE.
 Both stages run inside one `lerobot-train` run; the step counter that decides the stage is a buffer, so it is
 saved in every checkpoint and `--resume=true` continues in the right stage.
 """
