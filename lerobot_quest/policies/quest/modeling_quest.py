@@ -156,18 +156,19 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
             return loss, metrics
         probs = logits.float().softmax(-1)
         sampled = torch.multinomial(probs.detach().flatten(0, 1), 1).view(codes.shape)
+        target = self.tokenizer.normalize(actions)
         if self.config.decoder_l1_weight > 0:
-            l1 = self._decoder_finetune_l1(probs, sampled, codes, actions, action_is_pad)
+            l1 = self._decoder_finetune_l1(probs, sampled, codes, target, action_is_pad)
             loss = loss + self.config.decoder_l1_weight * l1
             metrics["decoder_l1"] = l1.item()
         if self.offset_head is not None:
             with torch.no_grad():
                 decoded = self.tokenizer.normalize(self.tokenizer.decode(sampled))
-            offset_l1 = self._chunk_l1(decoded + self._offsets(h[:, 0], decoded), actions, action_is_pad)
+            offset_l1 = self._chunk_l1(decoded + self._offsets(h[:, 0], decoded), target, action_is_pad)
             loss = loss + self.config.offset_loss_weight * offset_l1
             metrics["offset_l1"] = offset_l1.item()
             # L1 of the decoded sampled codes alone: what the offsets improve on.
-            metrics["decoded_l1"] = self._chunk_l1(decoded, actions, action_is_pad).item()
+            metrics["decoded_l1"] = self._chunk_l1(decoded, target, action_is_pad).item()
         return loss, metrics
 
     def _offsets(self, start: Tensor, decoded: Tensor) -> Tensor:
@@ -175,9 +176,10 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
         <start> (B x dim)."""
         return self.offset_head(torch.cat([start, decoded.flatten(1)], dim=-1)).view_as(decoded)
 
-    def _chunk_l1(self, chunk: Tensor, actions: Tensor, action_is_pad: Tensor | None) -> Tensor:
-        """Mean L1 of a normalised chunk against the demonstration's, padded steps left out."""
-        error = (chunk - self.tokenizer.normalize(actions)).abs().mean(-1)
+    @staticmethod
+    def _chunk_l1(chunk: Tensor, target: Tensor, action_is_pad: Tensor | None) -> Tensor:
+        """Mean L1 of a normalised chunk against the demonstration's normalised `target`, padded steps left out."""
+        error = (chunk - target).abs().mean(-1)
         if action_is_pad is None:
             return error.mean()
         valid = (~action_is_pad).float()
@@ -194,10 +196,11 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
         starts = torch.tensor(self.tokenizer.token_steps, device=codes.device)
         return (~action_is_pad[:, starts]).float()
 
-    def _decoder_finetune_l1(self, probs: Tensor, sampled: Tensor, codes: Tensor, actions: Tensor,
+    def _decoder_finetune_l1(self, probs: Tensor, sampled: Tensor, codes: Tensor, target: Tensor,
                              action_is_pad: Tensor | None) -> Tensor:
         """Paper Eq. 7: decode the codes `sampled` from the prior's predictions `probs` and regress them onto the
-        demonstration (with decoder_l1_codes="sampled+encoded", the demonstration's own `codes` too, averaged).
+        normalised demonstration `target` (with decoder_l1_codes="sampled+encoded", the demonstration's own `codes`
+        too, averaged).
 
         Gradients reach only the tokenizer's decoder layers (sampling is not differentiable), and with
         decoder_l1_to_prior the prior, through the expectation of the sampled codes' vectors.
@@ -211,7 +214,7 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
             decoded = [self.tokenizer.normalize(self.tokenizer.decode(sampled))]
         if self.config.decoder_l1_codes == "sampled+encoded":
             decoded.append(self.tokenizer.normalize(self.tokenizer.decode(codes)))
-        return sum(self._chunk_l1(chunk, actions, action_is_pad) for chunk in decoded) / len(decoded)
+        return sum(self._chunk_l1(chunk, target, action_is_pad) for chunk in decoded) / len(decoded)
 
     def _context(self, batch: dict[str, Tensor]) -> Tensor:
         tokens = self.observation_encoder(batch)
