@@ -9,7 +9,7 @@ VQ-BeT: its code logits), which moves with the temperature, top-k, cache positio
 draw among the top codes often does not; greedy actions (QueST top_k=1, VQ-BeT temperature 0) and seeded
 sampled ones. The dataset's states span other ranges than [-1, 1], one dimension is constant (centred, not
 scaled), so the in-model normaliser is no identity here. The cases cover the fsq decoder fine-tuning, the
-block-causal decoder, the frozen text task encoder, QueST over rvq codes and VQ-BeT.
+offset head, the block-causal decoder, the frozen text task encoder, QueST over rvq codes and VQ-BeT.
 
 The values are produced on CPU with torch's default float32 settings by
     python -m tests.test_pinned_actions          # rewrites tests/pinned_actions.json
@@ -65,6 +65,10 @@ CASES = {
     "quest_fsq": lambda: (QuestPolicy, QuestConfig(**QUEST, tokenizer=FSQTokenizerConfig(**FSQ))),
     "quest_fsq_decoder_l1": lambda: (QuestPolicy, QuestConfig(**{**QUEST, "decoder_l1_weight": 10.0},
                                                               tokenizer=FSQTokenizerConfig(**FSQ))),
+    # quest_cpu.yaml's offset head, fine-tuned as the benchmarks' few-shot runs are (with the decoder L1).
+    "quest_fsq_offset_head": lambda: (QuestPolicy, QuestConfig(**{**QUEST, "offset_head": True,
+                                                                  "offset_hidden_dims": [16], "decoder_l1_weight": 10.0},
+                                                               tokenizer=FSQTokenizerConfig(**FSQ))),
     "quest_fsq_block_causal": lambda: (QuestPolicy, QuestConfig(**QUEST, tokenizer=FSQTokenizerConfig(
         **FSQ, downsample_factor=2, decoder_cross_attention="block_causal"))),
     "quest_text_task_encoder": lambda: (QuestPolicy, QuestConfig(**QUEST, task_encoder="text",
@@ -128,7 +132,7 @@ def _code_distribution(policy, frame: dict) -> torch.Tensor:
         n_codes = policy.tokenizer.prefix_codes(policy.config.n_action_steps)
         torch.manual_seed(1)
         return policy.prior.sample(policy._context(stacked), policy.config.top_k, policy.config.temperature,
-                                   n_codes, return_probs=True)[1]
+                                   n_codes).probs
     logits = []
     hook = policy.heads.code_head.register_forward_hook(lambda module, args, out: logits.append(out))
     try:

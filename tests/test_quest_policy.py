@@ -109,10 +109,10 @@ def test_replanning_predicts_only_the_codes_the_executed_actions_need(tokenizer,
     policy.reset()
     executed = torch.stack([policy.select_action({k: v if k == "task" else v[:, -1] for k, v in obs.items()})
                             for _ in range(4)], dim=1)
-    assert sampled[0].shape[1] == codes_needed
+    assert sampled[0].codes.shape[1] == codes_needed
     torch.testing.assert_close(executed, full[:, :4], rtol=0, atol=1e-6)
     with pytest.raises(ValueError, match=r"codes of shape"):
-        policy.tokenizer.decode(sampled[0][:, :-1], n_steps=4)
+        policy.tokenizer.decode(sampled[0].codes[:, :-1], n_steps=4)
 
 
 @pytest.mark.parametrize("position_embedding", ["learned", "sinusoidal"])
@@ -126,9 +126,10 @@ def test_kv_cached_sampling_matches_full_recomputation(position_embedding):
     context = policy._context(observation(STATE, batch=8, time_axis=True))
     torch.manual_seed(3)
     codebook_size = policy.prior.codebook_size
-    codes, probs = policy.prior.sample(context, top_k=codebook_size, temperature=1.0, return_probs=True)
+    codes, probs, start = policy.prior.sample(context, top_k=codebook_size, temperature=1.0)
     assert codes.shape == (8, policy.prior.n_codes) and len(codes.unique()) > 1
     torch.testing.assert_close(probs, policy.prior(context, codes).softmax(-1), rtol=0, atol=1e-6)
+    torch.testing.assert_close(start, policy.prior.hidden(context, codes[:, :0])[:, 0], rtol=0, atol=1e-5)
 
 
 def test_authors_optimiser_groups_exempt_biases_norms_and_embeddings_from_weight_decay():
@@ -318,7 +319,7 @@ def test_decoded_actions_losses_and_sampling_stay_float32_under_bf16_autocast(ki
         logits = torch.randn(4096, 8).to(torch.bfloat16)
         if kind == "quest":
             context = policy._context(batch)
-            assert policy.prior.sample(context, 5, 0.8, return_probs=True)[1].dtype == torch.float32
+            assert policy.prior.sample(context, 5, 0.8).probs.dtype == torch.float32
         else:  # the draws of bf16 logits are those of the same logits in float32: the softmax runs in float32
             torch.manual_seed(0)
             draws = sample_codes(logits, 0.8)

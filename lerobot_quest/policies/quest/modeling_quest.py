@@ -9,6 +9,7 @@ saved in every checkpoint and `--resume=true` continues in the right stage.
 """
 
 from collections import deque
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -23,6 +24,14 @@ from lerobot_quest.modules.task import TaskEmbedding, TextTaskEncoder
 from lerobot_quest.modules.transformer import KVCaches, Transformer, sinusoidal_positions
 from lerobot_quest.policies.quest.configuration_quest import QuestConfig
 from lerobot_quest.policies.two_stage import TwoStageMixin
+
+
+class PriorSample(NamedTuple):
+    """What `SkillPrior.sample` drew, and from what."""
+
+    codes: Tensor  # (B, n_codes)
+    probs: Tensor  # (B, n_codes, codebook_size): the distribution each code was drawn from, 0 outside the top k
+    start: Tensor  # (B, dim): the prior's output at <start>, the offset head's input
 
 
 class SkillPrior(nn.Module):
@@ -56,16 +65,14 @@ class SkillPrior(nn.Module):
         return self.head(self.hidden(context, codes[:, :-1]))
 
     @torch.no_grad()
-    def sample(self, context: Tensor, top_k: int, temperature: float, n_codes: int | None = None,
-               return_probs: bool = False) -> Tensor | tuple[Tensor, Tensor]:
-        """The first `n_codes` (all by default) codes (B, n_codes); later codes never influence earlier ones, so
-        a shorter sample is exactly the prefix of a full one drawn with the same random state. With
-        `return_probs`, also the distribution each code was drawn from (B, n_codes, codebook_size; 0 outside
-        the top k), so tests can hold the cached loop against teacher forcing and pin what it samples from."""
+    def sample(self, context: Tensor, top_k: int, temperature: float, n_codes: int | None = None) -> PriorSample:
+        """The first `n_codes` (all by default) codes, drawn one at a time with a KV cache from the top k; later
+        codes never influence earlier ones, so a shorter sample is exactly the prefix of a full one drawn with the
+        same random state."""
         n_codes = self.n_codes if n_codes is None else n_codes
         x = torch.cat([context, self._start(context.shape[0])], dim=1)
         caches = KVCaches.empty(len(self.transformer.blocks), x.shape[1] + n_codes - 1)
-        h = self.transformer(x + self.position[:, : x.shape[1]], caches=caches)[:, -1]
+        h = start = self.transformer(x + self.position[:, : x.shape[1]], caches=caches)[:, -1]
         codes, all_probs = [], []
         for i in range(n_codes):
             logits = self.head(h) / temperature
@@ -73,14 +80,12 @@ class SkillPrior(nn.Module):
             probs = values.float().softmax(dim=-1)
             choice = torch.multinomial(probs, 1)
             codes.append(indices.gather(-1, choice))
-            if return_probs:
-                all_probs.append(logits.new_zeros(logits.shape, dtype=probs.dtype).scatter(-1, indices, probs))
+            all_probs.append(logits.new_zeros(logits.shape, dtype=probs.dtype).scatter(-1, indices, probs))
             if i + 1 < n_codes:
                 position = self.context_len + 1 + i
                 x = self.code_embedding(codes[-1]) + self.position[:, position: position + 1]
                 h = self.transformer(x, caches=caches)[:, -1]
-        codes = torch.cat(codes, dim=1)
-        return (codes, torch.stack(all_probs, dim=1)) if return_probs else codes
+        return PriorSample(torch.cat(codes, dim=1), torch.stack(all_probs, dim=1), start)
 
 
 class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
@@ -248,11 +253,10 @@ class QuestPolicy(TwoStageMixin, PreTrainedPolicy):
         if self.offset_head is None:
             n_codes = None if n_steps is None else self.tokenizer.prefix_codes(n_steps)
             return self.tokenizer.decode(self.prior.sample(context, self.config.top_k, self.config.temperature,
-                                                           n_codes), n_steps)
-        codes = self.prior.sample(context, self.config.top_k, self.config.temperature)
-        decoded = self.tokenizer.normalize(self.tokenizer.decode(codes))
-        start = self.prior.hidden(context, codes[:, :0])[:, 0]
-        return self.tokenizer.unnormalize(decoded + self._offsets(start, decoded))[:, :n_steps]
+                                                           n_codes).codes, n_steps)
+        sample = self.prior.sample(context, self.config.top_k, self.config.temperature)
+        decoded = self.tokenizer.normalize(self.tokenizer.decode(sample.codes))
+        return self.tokenizer.unnormalize(decoded + self._offsets(sample.start, decoded))[:, :n_steps]
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
