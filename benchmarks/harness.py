@@ -65,13 +65,10 @@ VARIANTS = {
     # success was 15 points higher at the same epochs.
     "quest_6layers": ("quest", ("--policy.n_layers=6",)),
     # VQ-BeT's offset head given to QueST (not in the paper): a continuous correction of the decoded chunk from the
-    # prior's view of the observation, whose L1 also trains the prior. quest_cpu.yaml's default since it won on
-    # MetaWorld (BENCHMARKS.md); quest_offset names it explicitly (the runs measured before it was the default, and
-    # presets without it, e.g. quest_pusht.yaml), quest_offset10 at weight 10 instead of quest_vqbet's 100, and
-    # quest_no_offset is the paper's QueST (what the `quest` rows measured before 2026-12-20 ran).
+    # prior's view of the observation, whose L1 also trains the prior; quest_vqbet's few-shot success rests on its
+    # offset head adapting (no_offset_loss, BENCHMARKS.md). At quest_vqbet's weight 100 and at 10.
     "quest_offset": ("quest", ("--policy.offset_head=true",)),
     "quest_offset10": ("quest", ("--policy.offset_head=true", "--policy.offset_loss_weight=10")),
-    "quest_no_offset": ("quest", ("--policy.offset_head=false",)),
 }
 
 

@@ -20,11 +20,6 @@ tokenizer:
   # after 4 of 16 actions samples 2 of the 8 codes; reconstructs and succeeds as well (BENCHMARKS.md).
   decoder_cross_attention: block_causal
 tokenizer_steps: 1500
-# Ours, not the paper's: VQ-BeT's offset head (a continuous correction of the decoded chunk, trained beside the
-# prior). On the authors' ML45 split at this size (45 tasks x 20 demos, BENCHMARKS.md) it raised multitask success
-# from 65.2 to 85.9 % and 5-shot success on their 5 held-out tasks from 47.6 +- 4.1 to 72.3 +- 2.7 % (3 seeds, ahead
-# on each); in the 5-task medium mode 84 -> 98 % and 28.0 -> 37.3 %. --policy.offset_head=false is the paper's QueST.
-offset_head: true
 embed_dim: 128
 n_layers: 3
 n_heads: 4

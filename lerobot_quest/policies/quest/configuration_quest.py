@@ -80,8 +80,7 @@ class QuestConfig(TwoStageConfig):
     # observation and task as the prior sees them) and the decoded chunk of codes sampled from the prior's
     # predictions to an offset added to that chunk (normalised actions), trained in stage 2 (pretraining and
     # fine-tuning) with an L1 loss on the corrected chunk; its gradient also reaches the prior and the observation
-    # encoder, as VQ-BeT's offset loss reaches its GPT. The whole chunk is sampled at every replan. On in
-    # quest_cpu.yaml, where it won on MetaWorld (multitask and 5-shot, BENCHMARKS.md); off here, as in the paper.
+    # encoder, as VQ-BeT's offset loss reaches its GPT. The whole chunk is sampled at every replan.
     offset_head: bool = False
     # Weight of that L1 loss (quest_vqbet's offset_loss_weight on the same normalised actions: 100).
     offset_loss_weight: float = 100.0
