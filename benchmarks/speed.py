@@ -110,9 +110,9 @@ def _quest_block_causal(setting: Setting) -> PreTrainedPolicy:
     return QuestPolicy(_with_features(config, setting), dataset_meta=None)
 
 
-def _quest_cpu(setting: Setting, offset_head: bool = True) -> PreTrainedPolicy:
-    """quest with the CPU preset `configs/policy/quest_cpu.yaml` (not paper sizes), or that preset without its
-    offset head (whose replanning then samples only the codes of the executed actions)."""
+def _quest_cpu(setting: Setting, offset_head: bool = False) -> PreTrainedPolicy:
+    """quest with the CPU preset `configs/policy/quest_cpu.yaml` (not paper sizes), or that preset with the offset
+    head (whose replanning samples every code of the chunk, not only those of the executed actions)."""
     raw = yaml.safe_load((harness.CONFIGS / "policy" / "quest_cpu.yaml").read_text())
     config = draccus.decode(PreTrainedConfig, {**raw, "offset_head": offset_head})
     config.task_encoder = "none"
@@ -181,8 +181,8 @@ POLICIES = {
     "quest": PolicySpec(_quest, _quest_stage2, ("state", "image", "2 cams 128")),
     "quest_block_causal": PolicySpec(_quest_block_causal, _quest_stage2, ("state", "image", "2 cams 128")),
     "quest_cpu": PolicySpec(_quest_cpu, _quest_stage2, ("state", "image", "2 cams 128")),
-    "quest_cpu_no_offset": PolicySpec(functools.partial(_quest_cpu, offset_head=False), _quest_stage2,
-                                      ("state", "image", "2 cams 128")),
+    "quest_cpu_offset": PolicySpec(functools.partial(_quest_cpu, offset_head=True), _quest_stage2,
+                                   ("state", "image", "2 cams 128")),
     "quest_vqbet": PolicySpec(_quest_vqbet, _quest_stage2, ("state", "image", "2 cams 128")),
     "vqbet": PolicySpec(_vqbet, _vqbet_stage2, ("state", "image"), _vqbet_unsupported),
     "diffusion": PolicySpec(_diffusion, None, ("state", "image"), _diffusion_unsupported),
@@ -323,8 +323,8 @@ def markdown(meta: dict[str, object], rows: list[Row]) -> str:
         "heads; quest_vqbet replans every step and so every call is a replanning call). quest_block_causal: quest "
         "with `--policy.tokenizer.decoder_cross_attention=block_causal`, whose replanning samples only the 2 codes "
         "the 8 executed actions depend on (quest: all 8). quest_cpu: the CPU preset `configs/policy/quest_cpu.yaml` "
-        "(3x128 prior, 64-wide block-causal FSQ, chunk 16, offset head: its replanning samples all 8 codes), not "
-        "paper sizes; quest_cpu_no_offset: the same without the offset head (2 codes for the 4 executed actions). "
+        "(3x128 prior, 64-wide block-causal FSQ, chunk 16: replanning samples the 2 codes of the 4 executed actions), "
+        "not paper sizes; quest_cpu_offset: the same with `--policy.offset_head=true` (all 8 codes each replan). "
         "select_action: "
         f"batch 1, {meta['select_action_calls']} calls after `reset()`; replanning calls are those that find "
         "the action queue empty.",

@@ -16,12 +16,12 @@ BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 @pytest.mark.slow
 def test_speed_benchmark_smoke(tmp_path):
     subprocess.run([sys.executable, str(BENCHMARKS / "speed.py"), "--policies", "quest", "quest_cpu",
-                    "quest_cpu_no_offset", "--settings", "state", "--warmup", "0", "--steps", "1", "--calls", "9",
+                    "quest_cpu_offset", "--settings", "state", "--warmup", "0", "--steps", "1", "--calls", "9",
                     "--results-dir", str(tmp_path)],
                    check=True, capture_output=True, timeout=600)
     rows = {row["policy"]: row for row in json.loads((tmp_path / "speed.json").read_text())["rows"]}
     assert len(rows) == 3 and (tmp_path / "speed.md").is_file()
-    assert rows["quest_cpu"]["params_m"] > rows["quest_cpu_no_offset"]["params_m"]  # the preset's offset head
+    assert rows["quest_cpu_offset"]["params_m"] > rows["quest_cpu"]["params_m"]  # the offset head
 
 
 def _run(script: str, tmp_path: Path, *args: str) -> dict:

@@ -65,7 +65,7 @@ CASES = {
     "quest_fsq": lambda: (QuestPolicy, QuestConfig(**QUEST, tokenizer=FSQTokenizerConfig(**FSQ))),
     "quest_fsq_decoder_l1": lambda: (QuestPolicy, QuestConfig(**{**QUEST, "decoder_l1_weight": 10.0},
                                                               tokenizer=FSQTokenizerConfig(**FSQ))),
-    # quest_cpu.yaml's offset head, fine-tuned as the benchmarks' few-shot runs are (with the decoder L1).
+    # The offset head, fine-tuned as the benchmarks' few-shot runs are (with the decoder L1).
     "quest_fsq_offset_head": lambda: (QuestPolicy, QuestConfig(
         **{**QUEST, "offset_head": True, "offset_hidden_dims": [16], "decoder_l1_weight": 10.0},
         tokenizer=FSQTokenizerConfig(**FSQ))),
