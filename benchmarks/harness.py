@@ -123,14 +123,16 @@ def resolve_mode(args: argparse.Namespace, modes: dict, **overrides):
 @dataclass
 class TrainResult:
     checkpoint: Path
-    wall_s: float
+    wall_s: float  # every piece of the run together, when it was interrupted and resumed
     final_loss: float | None  # the last logged training loss (averaged over the last log window)
     update_s: float | None  # median logged time of one update (forward, backward, optimizer)
     data_s: float | None = None  # median logged time spent waiting for a batch
+    resumed_from: tuple[int, ...] = ()  # the checkpoints' steps it was resumed from after an interruption
 
 
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 _prctl = ctypes.CDLL(None, use_errno=True).prctl if sys.platform == "linux" else None
+_PROGRESS_S = 30  # how often a run under way records its wall time, which an interruption would lose
 
 
 def die_with_parent() -> None:
@@ -144,11 +146,14 @@ def die_with_parent() -> None:
 def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, batch_size: int, seed: int,
           log_freq: int = 50, save_freq: int | None = None, num_workers: int = 0) -> TrainResult:
     """One `lerobot-train` run (checkpoints every `save_freq` steps, default: the last only); its full log is
-    kept beside `output_dir` as `<name>.train.log`. A finished run of the same command in the same place (a
-    kept `--work-dir`) is reused, so an interrupted benchmark continues where it stopped."""
+    kept beside `output_dir` as `<name>.train.log`. In a kept `--work-dir`, a finished run of the same command
+    is reused, and an interrupted one (a benchmark longer than a session) resumes from its last checkpoint with
+    `lerobot-train --resume=true`, whose data order and RNG state make it the run an uninterrupted one would
+    have been; a run of another command is removed and started again."""
     checkpoint = output_dir / "checkpoints" / "last" / "pretrained_model"
     log_path = output_dir.parent / f"{output_dir.name}.train.log"
     record = output_dir.parent / f"{output_dir.name}.result.json"
+    under_way = output_dir.parent / f"{output_dir.name}.under_way.json"  # its command, wall time, resumes
     cmd = [str(BIN / "lerobot-train"), *policy_args, f"--dataset.repo_id=local/{dataset.name}",
            f"--dataset.root={dataset}", f"--output_dir={output_dir}", f"--steps={steps}",
            f"--batch_size={batch_size}", f"--save_freq={save_freq or steps}", f"--log_freq={log_freq}",
@@ -160,13 +165,30 @@ def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, b
             if saved["command"] == cmd:
                 print(f"    reusing the finished run {output_dir}", flush=True)
                 return TrainResult(checkpoint, saved["wall_s"], saved["final_loss"], saved["update_s"],
-                                   saved.get("data_s"))
-        if output_dir.exists():  # an unfinished run, or another command's: lerobot-train refuses to write over it
-            shutil.rmtree(output_dir)
-        start = time.perf_counter()
-        with open(log_path, "w") as log:
-            proc = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env=ENV, preexec_fn=die_with_parent)
-        wall = time.perf_counter() - start
+                                   saved.get("data_s"), tuple(saved.get("resumed_from", ())))
+        progress = json.loads(under_way.read_text()) if under_way.is_file() else {}
+        train_config = checkpoint / "train_config.json"
+        if progress.get("command") == cmd and train_config.is_file():
+            step = int(checkpoint.parent.resolve().name)
+            progress["resumed_from"].append(step)
+            print(f"    resuming the interrupted run {output_dir} from step {step}", flush=True)
+            run, mode = [str(BIN / "lerobot-train"), "--resume=true", f"--config_path={train_config}",
+                         f"--output_dir={output_dir}"], "a"
+        else:
+            if output_dir.exists():  # another command's run, or one stopped before its first checkpoint
+                shutil.rmtree(output_dir)
+            progress, run, mode = {"command": cmd, "wall_s": 0.0, "resumed_from": []}, cmd, "w"
+        before, start = progress["wall_s"], time.perf_counter()
+        with open(log_path, mode) as log:
+            proc = subprocess.Popen(run, stdout=log, stderr=subprocess.STDOUT, env=ENV, preexec_fn=die_with_parent)
+            while True:
+                write_whole(under_way, json.dumps({**progress, "wall_s": before + time.perf_counter() - start}))
+                try:
+                    proc.wait(timeout=_PROGRESS_S)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
+        wall = before + time.perf_counter() - start
         text = log_path.read_text()
         if proc.returncode != 0 or not checkpoint.is_dir():
             raise RuntimeError(f"lerobot-train failed ({proc.returncode}); see {log_path}:\n{text[-3000:]}")
@@ -174,9 +196,11 @@ def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, b
         updates, waits = [float(m["updt"]) for m in matches], [float(m["data"]) for m in matches]
         result = TrainResult(checkpoint, wall, float(matches[-1]["loss"]) if matches else None,
                              statistics.median(updates) if updates else None,
-                             statistics.median(waits) if waits else None)
+                             statistics.median(waits) if waits else None, tuple(progress["resumed_from"]))
         record.write_text(json.dumps({"command": cmd, "wall_s": result.wall_s, "final_loss": result.final_loss,
-                                      "update_s": result.update_s, "data_s": result.data_s}, indent=2))
+                                      "update_s": result.update_s, "data_s": result.data_s,
+                                      "resumed_from": list(result.resumed_from)}, indent=2))
+        under_way.unlink()
         return result
 
 
@@ -206,10 +230,15 @@ def cached_json(path: Path, compute: Callable[[], dict]) -> dict:
         if path.is_file():
             return json.loads(path.read_text())
         result = compute()
-        partial = path.with_name(path.name + ".partial")
-        partial.write_text(json.dumps(result, indent=2))
-        partial.replace(path)
+        write_whole(path, json.dumps(result, indent=2))
         return result
+
+
+def write_whole(path: Path, text: str) -> None:
+    """Write `path` so that it holds all of `text` or what it held before, whenever the process is killed."""
+    partial = path.with_name(path.name + ".partial")
+    partial.write_text(text)
+    partial.replace(path)
 
 
 @contextlib.contextmanager

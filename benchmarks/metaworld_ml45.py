@@ -29,9 +29,10 @@ against epochs, one line per peer (is the peer still improving at the end of its
     .venv/bin/python benchmarks/metaworld_ml45.py --medium --obs-type pixels_robot_state --shots 0   # from the camera
 
 Everything is kept in a `--work-dir` (recordings, runs, and each evaluation beside its checkpoint): a run that
-stops continues where it stopped, and peers can run in separate processes, then one last call with every peer
-writes the tables from what is kept. Processes on one work dir wait for each other's runs rather than redo them;
-`--jobs N` fine-tunes a peer's few-shot seeds in N processes (one core each).
+stops continues where it stopped (a training run from its last checkpoint), and peers can run in separate
+processes, then one last call with every peer writes the tables from what is kept. Processes on one work dir
+wait for each other's runs rather than redo them; `--jobs N` fine-tunes a peer's few-shot seeds in N processes
+(one core each).
 
 Writes benchmarks/results/<name>.{md,json,png} and <name>_curve.png; <name> is
 metaworld_ml45[_<mode>][_<obs type>] unless `--name` says otherwise.

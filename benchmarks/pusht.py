@@ -18,8 +18,10 @@ for the budget on 2 cores gets `max_epochs[peer]` (its epochs are printed beside
     .venv/bin/python benchmarks/pusht.py --settings state --peers quest quest_vqbet   # a part of a run
     .venv/bin/python benchmarks/pusht.py --medium --peers quest quest_history2 --name pusht_history   # an ablation
 
-A kept `--work-dir` reuses finished recordings, runs and evaluations, so a run can be split over processes or
-sessions and finished by a last call with every peer. Writes benchmarks/results/pusht[_<mode>].{md,json,png}
+A kept `--work-dir` reuses finished recordings, runs and evaluations and resumes an interrupted training run from
+its last checkpoint (one every `curve_every` epochs), so a run can be split over processes or sessions and finished
+by a last call with every peer. `--train-seed` trains every named peer again from another lerobot-train seed (its
+runs kept beside the first seed's). Writes benchmarks/results/pusht[_<mode>].{md,json,png}
 and <name>_curve.png.
 """
 
@@ -140,7 +142,7 @@ def evaluate(checkpoint: Path, setting: str, mode: Mode, overrides: dict | None 
 
 
 def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: int,
-             inference_variants: tuple[str, ...] = ()) -> dict:
+             inference_variants: tuple[str, ...] = (), train_seed: int = SEED) -> dict:
     two_stage = harness.base_peer(peer) in ("quest", "quest_vqbet", "vqbet")
     budget = mode.tokenizer_epochs + mode.prior_epochs
     epochs = min(budget, mode.max_epochs.get(setting, {}).get(peer, budget))
@@ -148,8 +150,8 @@ def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: i
     tokenizer_steps = round(tokenizer_epochs * spe)
     total = epochs * spe
     print(f"... {setting} {peer}: {epochs} epochs, {total} steps", flush=True)
-    out = work / f"{setting}_{peer}"
-    trained = harness.train(peer_args(peer, setting, tokenizer_steps), data, out, total, mode.batch_size, SEED,
+    out = work / (f"{setting}_{peer}" + (f"_seed{train_seed}" if train_seed != SEED else ""))
+    trained = harness.train(peer_args(peer, setting, tokenizer_steps), data, out, total, mode.batch_size, train_seed,
                             save_freq=mode.curve_every * spe or None, num_workers=mode.num_workers)
     curve, last = {}, {}
     checkpoints = harness.checkpoints(out)
@@ -173,7 +175,8 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
              f"Mode `{meta['mode']}`: {mode.demos} scripted-expert demonstrations ({meta['frames']} frames, "
              f"{mode.noise:.0%} perturbation steps; the expert: {meta['expert']}), "
              f"{mode.tokenizer_epochs} tokenizer + {mode.prior_epochs} prior epochs for the two-stage peers "
-             f"(the others train for the sum) at batch {mode.batch_size}, unless the epochs column says less; "
+             f"(the others train for the sum) at batch {mode.batch_size}, unless the epochs column says less, "
+             f"lerobot-train seed {meta['train_seed']}; "
              f"{mode.episodes} seeded episodes of at most {mode.episode_length} steps (seeds {EVAL_SEED}+). "
              "Coverage is gym-pusht's reward, clip(coverage / 0.95, 0, 1): final = at the episode's last step, "
              f"max = its best step (VQ-BeT's metrics). Video decoding: {meta['video_backend']}.", ""]
@@ -275,6 +278,9 @@ def main() -> None:
                         help="also evaluate the last checkpoints of the peers they apply to with these changes")
     parser.add_argument("--work-dir", type=Path, help="keep datasets, runs and evaluations here (default: temp dir)")
     parser.add_argument("--name", help="results file name (default: pusht[_<mode>])")
+    parser.add_argument("--train-seed", type=int, default=SEED,
+                        help="lerobot-train's --seed (weights, batch order); the demonstrations and the evaluation "
+                             "episodes stay the same")
     args = parser.parse_args()
     caps = {"image": {p: args.max_image_epochs for p in ("vqbet", "diffusion", "act")}} if args.max_image_epochs \
         else None
@@ -291,10 +297,11 @@ def main() -> None:
             frames = harness.dataset_frames(data)
             spe = harness.steps_per_epoch(data, mode.batch_size)
             peers = [p for p in (*PEERS[setting], *ABLATIONS) if p in (args.peers or PEERS[setting])]
-            results[setting] = {peer: run_peer(peer, setting, data, work, mode, spe, tuple(args.inference_variants))
+            results[setting] = {peer: run_peer(peer, setting, data, work, mode, spe, tuple(args.inference_variants),
+                                                  args.train_seed)
                                 for peer in peers}
-        meta = harness.machine_info(mode=args.mode, seed=SEED, eval_seed=EVAL_SEED, frames=frames, expert=expert,
-                                    video_backend=harness.video_backend(), **vars(mode))
+        meta = harness.machine_info(mode=args.mode, seed=SEED, train_seed=args.train_seed, eval_seed=EVAL_SEED,
+                                    frames=frames, expert=expert, video_backend=harness.video_backend(), **vars(mode))
         harness.write_results(args.results_dir, name, meta, {"results": results}, markdown(meta, mode, results))
         plot(results, args.results_dir / f"{name}.png")
         plot(results, args.results_dir / f"{name}_curve.png", key="curve")

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import pytest
+from tests.conftest import TINY_QUEST, assert_same_training_state
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
@@ -153,6 +154,43 @@ def test_a_second_process_waits_for_a_claimed_result_then_reuses_it(tmp_path):
         path.write_text(json.dumps({"by": "first"}))
     out, _ = proc.communicate(timeout=120)
     assert proc.returncode == 0 and out.strip() == "{'by': 'first'}"
+
+
+@pytest.mark.slow
+def test_an_interrupted_run_resumes_from_its_last_checkpoint(metaworld_dataset, tmp_path):
+    """A benchmark killed mid-run (a session's end) continues its lerobot-train run from the last checkpoint on
+    the next call with the same command, to the weights and optimizer state of a run never interrupted."""
+    sys.path.insert(0, str(BENCHMARKS))
+    import harness
+
+    policy = [a for a in TINY_QUEST if not a.startswith(("--policy.device", "--policy.push_to_hub"))]
+    args = dict(policy_args=[*policy, "--policy.tokenizer_steps=10"], dataset=str(metaworld_dataset), steps=40,
+                batch_size=4, seed=7, save_freq=2)
+    call = ("import json, pathlib, sys; sys.path.insert(0, {bench!r}); import harness; a = json.loads({args!r}); "
+            "a['dataset'] = pathlib.Path(a['dataset']); harness.train(output_dir=pathlib.Path({out!r}), **a)")
+    interrupted = tmp_path / "interrupted"
+    proc = subprocess.Popen([sys.executable, "-c", call.format(bench=str(BENCHMARKS), args=json.dumps(args),
+                                                                out=str(interrupted))])
+    last = interrupted / "checkpoints" / "last"
+    deadline = time.monotonic() + 300
+    while not last.is_symlink() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait(timeout=10)
+    assert proc.returncode != 0, "the run finished before it could be interrupted"
+    under_way = json.loads((tmp_path / "interrupted.under_way.json").read_text())
+    assert under_way["wall_s"] > 0 and under_way["resumed_from"] == []
+
+    args["dataset"] = metaworld_dataset
+    resumed = harness.train(output_dir=interrupted, **args)
+    assert len(resumed.resumed_from) == 1 and 0 < resumed.resumed_from[0] < 40
+    assert resumed.wall_s > under_way["wall_s"] and not (tmp_path / "interrupted.under_way.json").exists()
+    assert (tmp_path / "interrupted.train.log").read_text().count("cfg.steps=") == 2  # both pieces' logs kept
+    uninterrupted = harness.train(output_dir=tmp_path / "uninterrupted", **args)
+    assert uninterrupted.resumed_from == ()
+    assert_same_training_state(interrupted / "checkpoints" / "000040", tmp_path / "uninterrupted" / "checkpoints" /
+                               "000040", f"resumed from step {resumed.resumed_from[0]}")
+    assert harness.train(output_dir=interrupted, **args).resumed_from == resumed.resumed_from  # reused as finished
 
 
 def _alive(pid: int) -> bool:
