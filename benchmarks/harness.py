@@ -66,7 +66,8 @@ VARIANTS = {
     "quest_6layers": ("quest", ("--policy.n_layers=6",)),
     # VQ-BeT's offset head given to QueST (not in the paper): a continuous correction of the decoded chunk from the
     # prior's view of the observation, whose L1 also trains the prior; quest_vqbet's few-shot success rests on its
-    # offset head adapting (no_offset_loss, BENCHMARKS.md). At quest_vqbet's weight 100 and at 10.
+    # offset head adapting (no_offset_loss, BENCHMARKS.md). At quest_vqbet's weight 100 and at 10. quest_pusht.yaml
+    # has the head on, so on PushT quest_offset is the preset itself.
     "quest_offset": ("quest", ("--policy.offset_head=true",)),
     "quest_offset10": ("quest", ("--policy.offset_head=true", "--policy.offset_loss_weight=10")),
 }
@@ -159,16 +160,17 @@ def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, b
            f"--batch_size={batch_size}", f"--save_freq={save_freq or steps}", f"--log_freq={log_freq}",
            f"--num_workers={num_workers}",
            f"--seed={seed}", "--wandb.enable=false", "--policy.device=cpu", "--policy.push_to_hub=false"]
+    inputs = input_digests(policy_args)
     with claimed(output_dir):
         if record.is_file() and checkpoint.is_dir():
             saved = json.loads(record.read_text())
-            if saved["command"] == cmd:
+            if saved["command"] == cmd and saved.get("inputs", inputs) == inputs:  # older records: no digests
                 print(f"    reusing the finished run {output_dir}", flush=True)
                 return TrainResult(checkpoint, saved["wall_s"], saved["final_loss"], saved["update_s"],
                                    saved.get("data_s"), tuple(saved.get("resumed_from", ())))
         progress = json.loads(under_way.read_text()) if under_way.is_file() else {}
         train_config = checkpoint / "train_config.json"
-        if progress.get("command") == cmd and train_config.is_file():
+        if progress.get("command") == cmd and progress.get("inputs") == inputs and train_config.is_file():
             step = int(checkpoint.parent.resolve().name)
             progress["resumed_from"].append(step)
             print(f"    resuming the interrupted run {output_dir} from step {step}", flush=True)
@@ -177,7 +179,7 @@ def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, b
         else:
             if output_dir.exists():  # another command's run, or one stopped before its first checkpoint
                 shutil.rmtree(output_dir)
-            progress, run, mode = {"command": cmd, "wall_s": 0.0, "resumed_from": []}, cmd, "w"
+            progress, run, mode = {"command": cmd, "inputs": inputs, "wall_s": 0.0, "resumed_from": []}, cmd, "w"
         before, start = progress["wall_s"], time.perf_counter()
         with open(log_path, mode) as log:
             proc = subprocess.Popen(run, stdout=log, stderr=subprocess.STDOUT, env=ENV, preexec_fn=die_with_parent)
@@ -197,11 +199,21 @@ def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, b
         result = TrainResult(checkpoint, wall, float(matches[-1]["loss"]) if matches else None,
                              statistics.median(updates) if updates else None,
                              statistics.median(waits) if waits else None, tuple(progress["resumed_from"]))
-        record.write_text(json.dumps({"command": cmd, "wall_s": result.wall_s, "final_loss": result.final_loss,
-                                      "update_s": result.update_s, "data_s": result.data_s,
-                                      "resumed_from": list(result.resumed_from)}, indent=2))
+        record.write_text(json.dumps({"command": cmd, "inputs": inputs, "wall_s": result.wall_s,
+                                      "final_loss": result.final_loss, "update_s": result.update_s,
+                                      "data_s": result.data_s, "resumed_from": list(result.resumed_from)}, indent=2))
         under_way.unlink()
         return result
+
+
+def input_digests(policy_args: list[str]) -> dict[str, str]:
+    """Digests of the files a command reads by name: the presets it includes (`--policy=include <yaml>`) and the
+    weights it starts from (`--policy.path=<dir>`). The same command over an edited preset or a retrained
+    checkpoint is another run, not one to reuse or resume."""
+    files = [arg.split(" ", 1)[1] for arg in policy_args if arg.startswith("--policy=include ")]
+    files += [str(Path(arg.split("=", 1)[1]) / "model.safetensors") for arg in policy_args
+              if arg.startswith("--policy.path=")]
+    return {path: hashlib.sha1(Path(path).read_bytes()).hexdigest()[:12] for path in files}
 
 
 def record(settings: dict, root: Path) -> tuple[Path, str | None]:

@@ -157,14 +157,17 @@ def test_a_second_process_waits_for_a_claimed_result_then_reuses_it(tmp_path):
 
 
 @pytest.mark.slow
-def test_an_interrupted_run_resumes_from_its_last_checkpoint(metaworld_dataset, tmp_path):
+def test_an_interrupted_run_resumes_from_its_last_checkpoint(metaworld_dataset, tmp_path, capsys):
     """A benchmark killed mid-run (a session's end) continues its lerobot-train run from the last checkpoint on
-    the next call with the same command, to the weights and optimizer state of a run never interrupted."""
+    the next call with the same command, to the weights and optimizer state of a run never interrupted; a
+    finished run is reused until the preset it includes changes."""
     sys.path.insert(0, str(BENCHMARKS))
     import harness
 
-    policy = [a for a in TINY_QUEST if not a.startswith(("--policy.device", "--policy.push_to_hub"))]
-    args = dict(policy_args=[*policy, "--policy.tokenizer_steps=10"], dataset=str(metaworld_dataset), steps=40,
+    preset = tmp_path / "preset.yaml"
+    preset.write_text("type: quest\ntokenizer_steps: 10\n")
+    policy = [a for a in TINY_QUEST if not a.startswith(("--policy.type", "--policy.device", "--policy.push_to"))]
+    args = dict(policy_args=[f"--policy=include {preset}", *policy], dataset=str(metaworld_dataset), steps=40,
                 batch_size=4, seed=7, save_freq=2)
     call = ("import json, pathlib, sys; sys.path.insert(0, {bench!r}); import harness; a = json.loads({args!r}); "
             "a['dataset'] = pathlib.Path(a['dataset']); harness.train(output_dir=pathlib.Path({out!r}), **a)")
@@ -190,7 +193,14 @@ def test_an_interrupted_run_resumes_from_its_last_checkpoint(metaworld_dataset, 
     assert uninterrupted.resumed_from == ()
     assert_same_training_state(interrupted / "checkpoints" / "000040", tmp_path / "uninterrupted" / "checkpoints" /
                                "000040", f"resumed from step {resumed.resumed_from[0]}")
-    assert harness.train(output_dir=interrupted, **args).resumed_from == resumed.resumed_from  # reused as finished
+    capsys.readouterr()
+    assert harness.train(output_dir=interrupted, **args).resumed_from == resumed.resumed_from
+    assert "reusing the finished run" in capsys.readouterr().out
+    preset.write_text("type: quest\ntokenizer_steps: 20\n")
+    assert harness.train(output_dir=interrupted, **args).resumed_from == ()
+    assert "reusing" not in capsys.readouterr().out
+    assert json.loads((tmp_path / "interrupted.result.json").read_text())["inputs"] == harness.input_digests(
+        args["policy_args"])
 
 
 def _alive(pid: int) -> bool:

@@ -1,7 +1,9 @@
 # QueST on PushT (LeRobot's `--env.type=pusht`, state or 96x96 image + agent position), sized for a CPU: the
 # quest_cpu.yaml model (chunk 16 as 8 codes, block-causal decoder, 3 x 128 GPT) and the image encoder's
 # defaults (ResNet-18 trunk from scratch, +-2 px shifts; PushT renders without lighting changes, so no colour
-# jitter). Replans every 4 of 16 steps, a quarter of the chunk as in the paper (8 of 32).
+# jitter). Replans every 4 of 16 steps, a quarter of the chunk as in the paper (8 of 32). With VQ-BeT's offset head
+# (not in the QueST paper): on state PushT at 35 epochs it reached a final coverage of 0.558 and 0.621 (two training
+# seeds) against 0.202 without it (BENCHMARKS.md, PushT medium).
 # Budget in epochs, as benchmarks/pusht.py counts it: 10 tokenizer + 40 prior epochs. lerobot-train counts steps at
 # one batch size for both stages: steps = epochs x total_frames / batch_size (total_frames is in the dataset's
 # meta/info.json). The values below are for 200 demonstrations of `lerobot-quest-generate --env=pusht` (~26k
@@ -35,3 +37,4 @@ color_jitter: 0.0
 top_k: 5
 temperature: 1.0
 optimizer_lr: 0.0005
+offset_head: true
