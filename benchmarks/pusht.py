@@ -21,7 +21,7 @@ for the budget on 2 cores gets `max_epochs[peer]` (its epochs are printed beside
 A kept `--work-dir` reuses finished recordings, runs and evaluations and resumes an interrupted training run from
 its last checkpoint (one every `curve_every` epochs), so a run can be split over processes or sessions and finished
 by a last call with every peer. `--train-seed` trains every named peer again from another lerobot-train seed (its
-runs kept beside the first seed's). Writes benchmarks/results/pusht[_<mode>].{md,json,png}
+runs kept beside the first seed's). Writes benchmarks/results/pusht[_<mode>][_seed<N>].{md,json,png}
 and <name>_curve.png.
 """
 
@@ -277,7 +277,7 @@ def main() -> None:
     parser.add_argument("--inference-variants", nargs="+", choices=sorted(INFERENCE_VARIANTS), default=(),
                         help="also evaluate the last checkpoints of the peers they apply to with these changes")
     parser.add_argument("--work-dir", type=Path, help="keep datasets, runs and evaluations here (default: temp dir)")
-    parser.add_argument("--name", help="results file name (default: pusht[_<mode>])")
+    parser.add_argument("--name", help="results file name (default: pusht[_<mode>][_seed<train seed>])")
     parser.add_argument("--train-seed", type=int, default=SEED,
                         help="lerobot-train's --seed (weights, batch order); the demonstrations and the evaluation "
                              "episodes stay the same")
@@ -285,7 +285,8 @@ def main() -> None:
     caps = {"image": {p: args.max_image_epochs for p in ("vqbet", "diffusion", "act")}} if args.max_image_epochs \
         else None
     mode = harness.resolve_mode(args, MODES, settings=args.settings and tuple(args.settings), max_epochs=caps)
-    name = args.name or ("pusht" if args.mode == "quick" else f"pusht_{args.mode}")
+    name = args.name or ("pusht" + (f"_{args.mode}" if args.mode != "quick" else "")
+                         + (f"_seed{args.train_seed}" if args.train_seed != SEED else ""))
     work = args.work_dir or Path(tempfile.mkdtemp(prefix="bench_pusht_"))
     work.mkdir(parents=True, exist_ok=True)
     try:
