@@ -141,6 +141,11 @@ def evaluate(checkpoint: Path, setting: str, mode: Mode, overrides: dict | None 
         checkpoint.parent / f"pusht_eval_{mode.episodes}x{mode.episode_length}_seed{EVAL_SEED}{suffix}.json", run)
 
 
+def seed_suffix(train_seed: int) -> str:
+    """What a run's directory and a results file name add for another training seed than the first."""
+    return f"_seed{train_seed}" if train_seed != SEED else ""
+
+
 def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: int,
              inference_variants: tuple[str, ...] = (), train_seed: int = SEED) -> dict:
     two_stage = harness.base_peer(peer) in ("quest", "quest_vqbet", "vqbet")
@@ -150,7 +155,7 @@ def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: i
     tokenizer_steps = round(tokenizer_epochs * spe)
     total = epochs * spe
     print(f"... {setting} {peer}: {epochs} epochs, {total} steps", flush=True)
-    out = work / (f"{setting}_{peer}" + (f"_seed{train_seed}" if train_seed != SEED else ""))
+    out = work / f"{setting}_{peer}{seed_suffix(train_seed)}"
     trained = harness.train(peer_args(peer, setting, tokenizer_steps), data, out, total, mode.batch_size, train_seed,
                             save_freq=mode.curve_every * spe or None, num_workers=mode.num_workers)
     curve, last = {}, {}
@@ -285,8 +290,7 @@ def main() -> None:
     caps = {"image": {p: args.max_image_epochs for p in ("vqbet", "diffusion", "act")}} if args.max_image_epochs \
         else None
     mode = harness.resolve_mode(args, MODES, settings=args.settings and tuple(args.settings), max_epochs=caps)
-    name = args.name or ("pusht" + (f"_{args.mode}" if args.mode != "quick" else "")
-                         + (f"_seed{args.train_seed}" if args.train_seed != SEED else ""))
+    name = args.name or ("pusht" if args.mode == "quick" else f"pusht_{args.mode}") + seed_suffix(args.train_seed)
     work = args.work_dir or Path(tempfile.mkdtemp(prefix="bench_pusht_"))
     work.mkdir(parents=True, exist_ok=True)
     try:
