@@ -27,6 +27,7 @@ and <name>_curve.png.
 
 from __future__ import annotations
 
+import argparse
 import json
 import shutil
 import statistics
@@ -55,6 +56,7 @@ LEROBOT_PEER_ARGS = {
             "--policy.pretrained_backbone_weights=null", "--policy.dim_model=256", "--policy.dim_feedforward=1600",
             "--policy.n_encoder_layers=2", "--policy.n_vae_encoder_layers=2"),
 }
+LEROBOT_IMAGE_PEERS = ("vqbet", "diffusion", "act")
 IMAGE_ARGS = {"diffusion": ("--policy.crop_shape=[84,84]",)}
 ABLATIONS = sorted(harness.VARIANTS)  # variants of quest, run only when named with --peers
 # Inference-time changes (`--inference-variants`): a peer's last checkpoint evaluated again on the same episodes
@@ -90,9 +92,10 @@ MODES = {
     "quick": Mode(demos=100, noise=0.05, tokenizer_epochs=2, prior_epochs=8, batch_size=64, episodes=50,
                   curve_every=5),
     # The largest budget the 2 cores fit in a long background run (~4 h): the four state peers at 5 + 30 epochs
-    # (quick's 10 epochs leave every peer far from solving PushT). Image PushT costs 5-10x more per epoch on a CPU:
-    # `--settings image` runs it at the same epochs (many hours), `--max-image-epochs N` caps LeRobot's slower
-    # image peers.
+    # (quick's 10 epochs leave every peer far from solving PushT). Image PushT costs more per epoch on a CPU (one
+    # update at batch 64 on one core beside two other processes, 2026-12-20: quest 0.9 s, act 3.0, diffusion 4.4,
+    # quest_vqbet 5.0, vqbet 12.9 — the last two see a window of 5 frames): `--settings image` runs it at the same
+    # epochs (quest ~2 h), `--max-image-epochs` caps the slower peers.
     "medium": Mode(demos=100, noise=0.05, tokenizer_epochs=5, prior_epochs=30, batch_size=64, episodes=50,
                    curve_every=5, settings=("state",), num_workers=1),
 }
@@ -273,10 +276,27 @@ def plot(results: dict, path: Path, key: str = "metrics") -> None:
     plt.close(fig)
 
 
+def image_cap(text: str) -> list[tuple[str, int]]:
+    """One `--max-image-epochs` item: `N` (LeRobot's image peers) or `PEER=N`, as (peer, epochs) pairs."""
+    peer, _, epochs = text.rpartition("=")
+    if peer and peer not in PEERS["image"]:
+        raise argparse.ArgumentTypeError(f"{peer!r} is not an image peer ({', '.join(PEERS['image'])})")
+    if not epochs.isdigit() or int(epochs) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: the epochs must be a positive integer")
+    return [(p, int(epochs)) for p in ((peer,) if peer else LEROBOT_IMAGE_PEERS)]
+
+
+def image_caps(given: list[list[tuple[str, int]]]) -> dict[str, int]:
+    """The `--max-image-epochs` items as {peer: epochs}, a later item overriding an earlier one."""
+    return dict(cap for item in given for cap in item)
+
+
 def main() -> None:
     parser = harness.mode_parser(__doc__, MODES)
     parser.add_argument("--settings", nargs="+", choices=list(SETTINGS), help="default: the mode's")
-    parser.add_argument("--max-image-epochs", type=int, help="cap LeRobot's image peers (vqbet, diffusion, act)")
+    parser.add_argument("--max-image-epochs", nargs="+", type=image_cap, default=(), metavar="[PEER=]N",
+                        help="cap image peers' epochs: N caps LeRobot's (vqbet, diffusion, act), PEER=N one peer "
+                             "(e.g. quest_vqbet=10: its 5-frame window costs 5x quest's camera update)")
     parser.add_argument("--peers", nargs="+", choices=sorted({p for ps in PEERS.values() for p in ps}) + ABLATIONS,
                         help="default: every peer of each setting; ablations (variants of quest) when named")
     parser.add_argument("--inference-variants", nargs="+", choices=sorted(INFERENCE_VARIANTS), default=(),
@@ -287,8 +307,7 @@ def main() -> None:
                         help="lerobot-train's --seed (weights, batch order); the demonstrations and the evaluation "
                              "episodes stay the same")
     args = parser.parse_args()
-    caps = {"image": {p: args.max_image_epochs for p in ("vqbet", "diffusion", "act")}} if args.max_image_epochs \
-        else None
+    caps = {"image": image_caps(args.max_image_epochs)} if args.max_image_epochs else None
     mode = harness.resolve_mode(args, MODES, settings=args.settings and tuple(args.settings), max_epochs=caps)
     name = args.name or ("pusht" if args.mode == "quick" else f"pusht_{args.mode}") + seed_suffix(args.train_seed)
     work = args.work_dir or Path(tempfile.mkdtemp(prefix="bench_pusht_"))

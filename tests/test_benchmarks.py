@@ -121,6 +121,19 @@ def test_a_few_shot_variant_runs_for_the_peer_it_names_only():
     assert bench.finetune_args("quest", checkpoint, "no_decoder_l1")[1:] == []
 
 
+def test_image_epoch_caps_name_a_peer_or_lerobots_image_peers():
+    sys.path.insert(0, str(BENCHMARKS))
+    import pusht as bench
+
+    args = bench.argparse.ArgumentParser()
+    args.add_argument("--max-image-epochs", nargs="+", type=bench.image_cap, default=())
+    caps = args.parse_args(["--max-image-epochs", "10", "vqbet=5", "quest_vqbet=8"]).max_image_epochs
+    assert bench.image_caps(caps) == {"vqbet": 5, "diffusion": 10, "act": 10, "quest_vqbet": 8}
+    for bad, message in (("qest=3", "'qest' is not an image peer"), ("act=0", "positive integer")):
+        with pytest.raises(bench.argparse.ArgumentTypeError, match=message):
+            bench.image_cap(bad)
+
+
 def test_every_inference_variant_sets_fields_its_peer_has():
     """An evaluation override with a misspelt field would add an attribute nothing reads, and the 'variant' would
     repeat the unchanged policy's numbers."""
