@@ -35,6 +35,8 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from lerobot_quest.data.pusht import TRAIN_SEED_OFFSET
+
 import harness
 
 SEED = 0
@@ -117,9 +119,10 @@ def peer_args(peer: str, setting: str, tokenizer_steps: int) -> list[str]:
     return [*LEROBOT_PEER_ARGS[peer], *(IMAGE_ARGS.get(peer, ()) if setting == "image" else ())]
 
 
-def evaluate(checkpoint: Path, setting: str, mode: Mode, overrides: dict | None = None) -> dict[str, float]:
-    """LeRobot's evaluation on `--env.type=pusht`, cached beside the checkpoint (a kept work dir reuses it);
-    `overrides`: policy config fields set for the evaluation."""
+def evaluate(checkpoint: Path, setting: str, mode: Mode, overrides: dict | None = None,
+             seed: int = EVAL_SEED) -> dict[str, float]:
+    """LeRobot's evaluation on `--env.type=pusht` from reset seeds `seed`, `seed` + 1, ..., cached beside the
+    checkpoint (a kept work dir reuses it); `overrides`: policy config fields set for the evaluation."""
     from lerobot.envs.configs import PushtEnv
 
     # The env renders 96x96 frames whatever its config says; declare that size (LeRobot's default claims 384).
@@ -127,7 +130,7 @@ def evaluate(checkpoint: Path, setting: str, mode: Mode, overrides: dict | None 
                    observation_width=96)
 
     def run() -> dict[str, float]:
-        info = harness.evaluate(checkpoint, env, mode.episodes, batch_size=mode.eval_batch, seed=EVAL_SEED,
+        info = harness.evaluate(checkpoint, env, mode.episodes, batch_size=mode.eval_batch, seed=seed,
                                 episode_data=True, policy_overrides=overrides)
         episodes = info["episodes"]
         index, rewards = episodes["episode_index"].numpy(), episodes["next.reward"].numpy()
@@ -141,7 +144,7 @@ def evaluate(checkpoint: Path, setting: str, mode: Mode, overrides: dict | None 
 
     suffix = f"_{harness.digest(overrides)}" if overrides else ""
     return harness.cached_json(
-        checkpoint.parent / f"pusht_eval_{mode.episodes}x{mode.episode_length}_seed{EVAL_SEED}{suffix}.json", run)
+        checkpoint.parent / f"pusht_eval_{mode.episodes}x{mode.episode_length}_seed{seed}{suffix}.json", run)
 
 
 def seed_suffix(train_seed: int) -> str:
@@ -150,7 +153,7 @@ def seed_suffix(train_seed: int) -> str:
 
 
 def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: int,
-             inference_variants: tuple[str, ...] = (), train_seed: int = SEED) -> dict:
+             inference_variants: tuple[str, ...] = (), train_seed: int = SEED, training_resets: bool = False) -> dict:
     two_stage = harness.base_peer(peer) in ("quest", "quest_vqbet", "vqbet")
     budget = mode.tokenizer_epochs + mode.prior_epochs
     epochs = min(budget, mode.max_epochs.get(setting, {}).get(peer, budget))
@@ -175,7 +178,12 @@ def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: i
         if harness.base_peer(peer) == base:
             inference[variant] = evaluate(checkpoints[max(checkpoints)], setting, mode, overrides)
             print(f"    {setting} {peer}, {variant}: {inference[variant]}", flush=True)
-    return {"epochs": epochs, "train": vars(trained), "metrics": last, "curve": curve, "inference": inference}
+    result = {"epochs": epochs, "train": vars(trained), "metrics": last, "curve": curve, "inference": inference}
+    if training_resets:  # the same policy from the demonstrations' own first reset states: fit vs generalisation
+        result["training_resets"] = evaluate(checkpoints[max(checkpoints)], setting, mode,
+                                             seed=TRAIN_SEED_OFFSET + SEED)
+        print(f"    {setting} {peer} from the demonstrations' resets: {result['training_resets']}", flush=True)
+    return result
 
 
 def markdown(meta: dict, mode: Mode, results: dict) -> str:
@@ -203,6 +211,16 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
                       "the row above is the preset's):", ""]
             lines += harness.md_table(["peer", "variant", "policy fields", "final coverage", "± s.e.",
                                        "max coverage", "pc_success"], rows)
+        rows = [[peer, r["metrics"]["final_coverage"], m["final_coverage"], m.get("final_coverage_sem"),
+                 m["max_coverage"], m["pc_success"]] for peer, r in peers.items()
+                if (m := r.get("training_resets"))]
+        if rows:
+            lines += ["", f"The last checkpoints from the reset states of the first {mode.episodes} demonstrations "
+                      f"(seeds {TRAIN_SEED_OFFSET + SEED}+, the generator's; those of failed expert attempts were "
+                      "not kept), beside the unseen evaluation episodes': a policy that does much better from its "
+                      "own demonstrations' starts fits them without generalising:", ""]
+            lines += harness.md_table(["peer", "final coverage, evaluation episodes", "final coverage, training "
+                                       "resets", "± s.e.", "max coverage", "pc_success"], rows)
         epochs = sorted({float(e) for r in peers.values() for e in r["curve"]})
         for metric in ("final_coverage", "pc_success") if len(epochs) > 1 else ():
             lines += ["", f"{metric.replace('_', ' ')} against training epochs:", ""]
@@ -213,6 +231,17 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
     lines += ["## Targets", ""]
     lines += harness.md_table(["target", "measured", "met"], targets(results))
     return "\n".join(lines) + "\n"
+
+
+def at_epochs(result: dict, epochs: float) -> dict[str, float]:
+    """A peer's evaluation after `epochs` (its curve's checkpoint there; its last at its own budget)."""
+    if epochs == result["epochs"]:
+        return result["metrics"]
+    curve = {float(e): m for e, m in result["curve"].items()}
+    if epochs not in curve:
+        raise ValueError(f"no checkpoint after {epochs} epochs (the curve has {sorted(curve)}): curve_every must "
+                         "divide every capped peer's epochs")
+    return curve[epochs]
 
 
 def targets(results: dict) -> list[list[object]]:
@@ -231,6 +260,13 @@ def targets(results: dict) -> list[list[object]]:
         if {"quest", "quest_vqbet"} <= set(final) and setting == "state":
             rows.append(row("state: quest >= quest_vqbet (final coverage)", final["quest"] >= final["quest_vqbet"],
                             f"{final['quest']:.3f} vs {final['quest_vqbet']:.3f}"))
+        for ours in (p for p in ("quest", "quest_vqbet") if p in peers and setting == "image"):
+            for theirs in (p for p in ("vqbet", "diffusion") if p in peers):
+                budget = min(peers[theirs]["epochs"], peers[ours]["epochs"])
+                mine = at_epochs(peers[ours], budget)["final_coverage"]
+                rows.append(row(f"image: {ours} final coverage >= {theirs}'s at {budget} epochs", mine >= at_epochs(
+                    peers[theirs], budget)["final_coverage"], f"{mine:.3f} vs {at_epochs(peers[theirs], budget)[
+                    'final_coverage']:.3f}"))
         if lerobot:
             best = max(lerobot, key=lambda p: success[p])
             margin = 5.0 if setting == "state" else 0.0
@@ -301,6 +337,9 @@ def main() -> None:
                         help="default: every peer of each setting; ablations (variants of quest) when named")
     parser.add_argument("--inference-variants", nargs="+", choices=sorted(INFERENCE_VARIANTS), default=(),
                         help="also evaluate the last checkpoints of the peers they apply to with these changes")
+    parser.add_argument("--training-resets", action="store_true",
+                        help="also evaluate each last checkpoint from the demonstrations' own reset states (fit vs "
+                             "generalisation)")
     parser.add_argument("--work-dir", type=Path, help="keep datasets, runs and evaluations here (default: temp dir)")
     parser.add_argument("--name", help="results file name (default: pusht[_<mode>][_seed<train seed>])")
     parser.add_argument("--train-seed", type=int, default=SEED,
@@ -309,6 +348,8 @@ def main() -> None:
     args = parser.parse_args()
     caps = {"image": image_caps(args.max_image_epochs)} if args.max_image_epochs else None
     mode = harness.resolve_mode(args, MODES, settings=args.settings and tuple(args.settings), max_epochs=caps)
+    if args.training_resets and mode.episodes > mode.demos:
+        parser.error(f"--training-resets: --episodes {mode.episodes} is more than the {mode.demos} demonstrations")
     name = args.name or ("pusht" if args.mode == "quick" else f"pusht_{args.mode}") + seed_suffix(args.train_seed)
     work = args.work_dir or Path(tempfile.mkdtemp(prefix="bench_pusht_"))
     work.mkdir(parents=True, exist_ok=True)
@@ -322,7 +363,7 @@ def main() -> None:
             spe = harness.steps_per_epoch(data, mode.batch_size)
             peers = [p for p in (*PEERS[setting], *ABLATIONS) if p in (args.peers or PEERS[setting])]
             results[setting] = {peer: run_peer(peer, setting, data, work, mode, spe, tuple(args.inference_variants),
-                                                  args.train_seed)
+                                                  args.train_seed, args.training_resets)
                                 for peer in peers}
         meta = harness.machine_info(mode=args.mode, seed=SEED, train_seed=args.train_seed, eval_seed=EVAL_SEED,
                                     frames=frames, expert=expert, video_backend=harness.video_backend(), **vars(mode))

@@ -134,6 +134,23 @@ def test_image_epoch_caps_name_a_peer_or_lerobots_image_peers():
             bench.image_cap(bad)
 
 
+def test_image_targets_hold_our_checkpoint_at_a_capped_peers_epochs_against_it():
+    """A LeRobot peer capped at 10 epochs is compared with quest's 10-epoch checkpoint, not with its 35-epoch one."""
+    sys.path.insert(0, str(BENCHMARKS))
+    import pusht as bench
+
+    def peer(epochs, last, curve):
+        return {"epochs": epochs, "metrics": {"final_coverage": last, "pc_success": 0.0},
+                "curve": {str(e): {"final_coverage": v, "pc_success": 0.0} for e, v in curve.items()}}
+
+    results = {"image": {"quest": peer(35, 0.28, {10.0: 0.02, 35.0: 0.28}), "diffusion": peer(10, 0.05, {10.0: 0.05})}}
+    rows = {name: (shown, met) for name, shown, met in bench.targets(results)}
+    assert rows["image: quest final coverage >= diffusion's at 10 epochs"] == ("0.020 vs 0.050", "**no**")
+    results["image"]["diffusion"] = peer(12, 0.05, {12.0: 0.05})
+    with pytest.raises(ValueError, match="no checkpoint after 12 epochs"):
+        bench.targets(results)
+
+
 def test_every_inference_variant_sets_fields_its_peer_has():
     """An evaluation override with a misspelt field would add an attribute nothing reads, and the 'variant' would
     repeat the unchanged policy's numbers."""
@@ -258,7 +275,7 @@ def test_pusht_benchmark_smoke(tmp_path):
     tested); a second call with the same kept work dir reuses every recording, run and evaluation."""
     args = ["--peers", "quest", "vqbet", "--demos", "1", "--tokenizer-epochs", "1", "--prior-epochs", "1",
             "--curve-every", "1", "--episodes", "1", "--episode-length", "5", "--eval-batch", "1",
-            "--inference-variants", "top_1", "--work-dir", str(tmp_path / "work")]
+            "--inference-variants", "top_1", "--training-resets", "--work-dir", str(tmp_path / "work")]
     out = _run("pusht.py", tmp_path, *args)
     assert set(out["results"]["state"]) == {"quest"} and set(out["results"]["image"]) == {"quest", "vqbet"}
     # An inference variant re-evaluates the last checkpoint of the peer it names, and only that one.
@@ -267,6 +284,11 @@ def test_pusht_benchmark_smoke(tmp_path):
     # The tokenizer-stage checkpoint (epoch 1) of a two-stage peer is not evaluated; the last one is.
     assert list(out["results"]["image"]["quest"]["curve"]) == ["2.0"]
     assert "successful" in out["meta"]["expert"]
+    # --training-resets evaluates the last checkpoint again from the demonstrations' own first reset state.
+    last = tmp_path / "work" / "state_quest" / "checkpoints" / "last"
+    assert {"pusht_eval_1x5_seed1000.json", "pusht_eval_1x5_seed1000000.json"} <= {
+        p.name for p in last.glob("pusht_eval_*.json")}
+    assert "reset states of the first 1 demonstrations" in (tmp_path / "pusht.md").read_text()
     runs = sorted((tmp_path / "work").glob("*.result.json"))
     stamps = [p.stat().st_mtime_ns for p in runs]
     proc = subprocess.run([sys.executable, str(BENCHMARKS / "pusht.py"), *args, "--results-dir", str(tmp_path)],
