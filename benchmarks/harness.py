@@ -412,6 +412,11 @@ def write_results(results_dir: Path, name: str, meta: dict, data: dict, markdown
     print(markdown, flush=True)
 
 
+def mean_sem(values: list[float]) -> tuple[float, float | None]:
+    """The mean and its standard error (None from a single value)."""
+    return statistics.mean(values), statistics.stdev(values) / len(values) ** 0.5 if len(values) > 1 else None
+
+
 def md_table(columns: list[str], rows: list[list[object]]) -> list[str]:
     def cell(value: object) -> str:
         if value is None:

@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import statistics
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -136,8 +135,8 @@ def evaluate(checkpoint: Path, setting: str, mode: Mode, overrides: dict | None 
         index, rewards = episodes["episode_index"].numpy(), episodes["next.reward"].numpy()
         final = [float(rewards[index == e][-1]) for e in range(mode.episodes)]
         aggregated = info["aggregated"]
-        sem = statistics.stdev(final) / len(final) ** 0.5 if len(final) > 1 else None
-        return {"final_coverage": statistics.mean(final), "final_coverage_sem": sem,
+        mean, sem = harness.mean_sem(final)
+        return {"final_coverage": mean, "final_coverage_sem": sem,
                 "max_coverage": aggregated["avg_max_reward"],
                 "pc_success": aggregated["pc_success"], "avg_max_reward": aggregated["avg_max_reward"],
                 "eval_s": aggregated["eval_s"]}

@@ -295,3 +295,8 @@ def test_pusht_benchmark_smoke(tmp_path):
                           check=True, capture_output=True, text=True, timeout=900)
     assert proc.stdout.count("reusing the finished run") == 3
     assert [p.stat().st_mtime_ns for p in runs] == stamps
+    # The codec check reads the kept image quest run and its recording.
+    subprocess.run([sys.executable, str(BENCHMARKS / "pusht_codec.py"), "--work-dir", str(tmp_path / "work"),
+                    "--episodes", "1", "--results-dir", str(tmp_path)], check=True, capture_output=True, timeout=300)
+    codec = json.loads((tmp_path / "pusht_codec.json").read_text())
+    assert len(codec["codec_tv"]) == 1 and 0 <= codec["codec_tv"][0] <= 1 and codec["pixel_mean"][0] < 10
