@@ -262,10 +262,9 @@ def targets(results: dict) -> list[list[object]]:
         for ours in (p for p in ("quest", "quest_vqbet") if p in peers and setting == "image"):
             for theirs in (p for p in ("vqbet", "diffusion") if p in peers):
                 budget = min(peers[theirs]["epochs"], peers[ours]["epochs"])
-                mine = at_epochs(peers[ours], budget)["final_coverage"]
-                rows.append(row(f"image: {ours} final coverage >= {theirs}'s at {budget} epochs", mine >= at_epochs(
-                    peers[theirs], budget)["final_coverage"], f"{mine:.3f} vs {at_epochs(peers[theirs], budget)[
-                    'final_coverage']:.3f}"))
+                mine, other = (at_epochs(peers[p], budget)["final_coverage"] for p in (ours, theirs))
+                rows.append(row(f"image: {ours} final coverage >= {theirs}'s at {budget} epochs", mine >= other,
+                                f"{mine:.3f} vs {other:.3f}"))
         if lerobot:
             best = max(lerobot, key=lambda p: success[p])
             margin = 5.0 if setting == "state" else 0.0
