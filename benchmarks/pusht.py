@@ -21,7 +21,7 @@ for the budget on 2 cores gets `max_epochs[peer]` (its epochs are printed beside
 A kept `--work-dir` reuses finished recordings, runs and evaluations and resumes an interrupted training run from
 its last checkpoint (one every `curve_every` epochs), so a run can be split over processes or sessions and finished
 by a last call with every peer. `--train-seed` trains every named peer again from another lerobot-train seed (its
-runs kept beside the first seed's). Writes benchmarks/results/pusht[_<mode>][_seed<N>].{md,json,png}
+runs kept beside the first seed's). Writes benchmarks/results/pusht[_<mode>][_<settings>][_seed<N>].{md,json,png}
 and <name>_curve.png.
 """
 
@@ -149,6 +149,13 @@ def evaluate(checkpoint: Path, setting: str, mode: Mode, overrides: dict | None 
 def seed_suffix(train_seed: int) -> str:
     """What a run's directory and a results file name add for another training seed than the first."""
     return f"_seed{train_seed}" if train_seed != SEED else ""
+
+
+def results_name(mode: str, settings: tuple[str, ...], train_seed: int) -> str:
+    """pusht[_<mode>][_<settings>][_seed<N>]: a call for other settings than the mode's (say, image PushT at the
+    medium budget) writes its own files, not over the mode's results."""
+    suffix = "" if settings == MODES[mode].settings else "_" + "_".join(settings)
+    return ("pusht" if mode == "quick" else f"pusht_{mode}") + suffix + seed_suffix(train_seed)
 
 
 def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: int,
@@ -339,7 +346,8 @@ def main() -> None:
                         help="also evaluate each last checkpoint from the demonstrations' own reset states (fit vs "
                              "generalisation)")
     parser.add_argument("--work-dir", type=Path, help="keep datasets, runs and evaluations here (default: temp dir)")
-    parser.add_argument("--name", help="results file name (default: pusht[_<mode>][_seed<train seed>])")
+    parser.add_argument("--name", help="results file name (default: pusht[_<mode>][_<settings, if not the mode's>]"
+                                       "[_seed<train seed>])")
     parser.add_argument("--train-seed", type=int, default=SEED,
                         help="lerobot-train's --seed (weights, batch order); the demonstrations and the evaluation "
                              "episodes stay the same")
@@ -348,7 +356,7 @@ def main() -> None:
     mode = harness.resolve_mode(args, MODES, settings=args.settings and tuple(args.settings), max_epochs=caps)
     if args.training_resets and mode.episodes > mode.demos:
         parser.error(f"--training-resets: --episodes {mode.episodes} is more than the {mode.demos} demonstrations")
-    name = args.name or ("pusht" if args.mode == "quick" else f"pusht_{args.mode}") + seed_suffix(args.train_seed)
+    name = args.name or results_name(args.mode, mode.settings, args.train_seed)
     work = args.work_dir or Path(tempfile.mkdtemp(prefix="bench_pusht_"))
     work.mkdir(parents=True, exist_ok=True)
     try:

@@ -134,6 +134,16 @@ def test_image_epoch_caps_name_a_peer_or_lerobots_image_peers():
             bench.image_cap(bad)
 
 
+def test_a_call_for_other_settings_than_the_modes_does_not_overwrite_its_results():
+    sys.path.insert(0, str(BENCHMARKS))
+    import pusht as bench
+
+    assert bench.results_name("medium", ("state",), 0) == "pusht_medium"
+    assert bench.results_name("medium", ("image",), 0) == "pusht_medium_image"
+    assert bench.results_name("quick", ("state", "image"), 1) == "pusht_seed1"
+    assert bench.results_name("quick", ("state",), 0) == "pusht_state"
+
+
 def test_image_targets_hold_our_checkpoint_at_a_capped_peers_epochs_against_it():
     """A LeRobot peer capped at 10 epochs is compared with quest's 10-epoch checkpoint, not with its 35-epoch one."""
     sys.path.insert(0, str(BENCHMARKS))
