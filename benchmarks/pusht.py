@@ -151,6 +151,16 @@ def seed_suffix(train_seed: int) -> str:
     return f"_seed{train_seed}" if train_seed != SEED else ""
 
 
+def recording_dir(work: Path, setting: str) -> Path:
+    """Where a work dir keeps the demonstrations of a setting."""
+    return work / f"pusht_{setting}"
+
+
+def run_dir(work: Path, setting: str, peer: str, train_seed: int = SEED) -> Path:
+    """Where a work dir keeps a peer's lerobot-train run."""
+    return work / f"{setting}_{peer}{seed_suffix(train_seed)}"
+
+
 def results_name(mode: str, settings: tuple[str, ...], train_seed: int) -> str:
     """pusht[_<mode>][_<settings>][_seed<N>]: a call for other settings than the mode's (say, image PushT at the
     medium budget) writes its own files, not over the mode's results."""
@@ -167,11 +177,12 @@ def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: i
     tokenizer_steps = round(tokenizer_epochs * spe)
     total = epochs * spe
     print(f"... {setting} {peer}: {epochs} epochs, {total} steps", flush=True)
-    out = work / f"{setting}_{peer}{seed_suffix(train_seed)}"
+    out = run_dir(work, setting, peer, train_seed)
     trained = harness.train(peer_args(peer, setting, tokenizer_steps), data, out, total, mode.batch_size, train_seed,
                             save_freq=mode.curve_every * spe or None, num_workers=mode.num_workers)
     curve, last = {}, {}
     checkpoints = harness.checkpoints(out)
+    last_checkpoint = checkpoints[max(checkpoints)]
     for step, checkpoint in checkpoints.items():
         epoch = round(step / spe, 2)
         if step > tokenizer_steps or step == total:
@@ -182,12 +193,11 @@ def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: i
     for variant in inference_variants:
         base, overrides = INFERENCE_VARIANTS[variant]
         if harness.base_peer(peer) == base:
-            inference[variant] = evaluate(checkpoints[max(checkpoints)], setting, mode, overrides)
+            inference[variant] = evaluate(last_checkpoint, setting, mode, overrides)
             print(f"    {setting} {peer}, {variant}: {inference[variant]}", flush=True)
     result = {"epochs": epochs, "train": vars(trained), "metrics": last, "curve": curve, "inference": inference}
     if training_resets:  # the same policy from the demonstrations' own first reset states: fit vs generalisation
-        result["training_resets"] = evaluate(checkpoints[max(checkpoints)], setting, mode,
-                                             seed=TRAIN_SEED_OFFSET + SEED)
+        result["training_resets"] = evaluate(last_checkpoint, setting, mode, seed=TRAIN_SEED_OFFSET + SEED)
         print(f"    {setting} {peer} from the demonstrations' resets: {result['training_resets']}", flush=True)
     return result
 
@@ -364,7 +374,7 @@ def main() -> None:
         for setting in mode.settings:
             data, expert = harness.record({"env": "pusht", "obs_type": SETTINGS[setting],
                                            "episodes_per_task": mode.demos, "seed": SEED, "noise": mode.noise},
-                                          work / f"pusht_{setting}")
+                                          recording_dir(work, setting))
             frames = harness.dataset_frames(data)
             spe = harness.steps_per_epoch(data, mode.batch_size)
             peers = [p for p in (*PEERS[setting], *ABLATIONS) if p in (args.peers or PEERS[setting])]

@@ -29,8 +29,7 @@ from lerobot_quest.envs.pusht import PUSHT_TASK, make_pusht_env
 from lerobot_quest.policies.quest.modeling_quest import QuestPolicy
 
 import harness
-
-SEED = 0  # pusht.py's demonstrations seed
+import pusht
 
 
 def main() -> None:
@@ -40,12 +39,13 @@ def main() -> None:
     parser.add_argument("--results-dir", type=Path, default=Path(__file__).parent / "results")
     parser.add_argument("--name", default="pusht_codec")
     args = parser.parse_args()
-    checkpoint = args.work_dir / "image_quest" / "checkpoints" / "last" / "pretrained_model"
+    checkpoint = pusht.run_dir(args.work_dir, "image", "quest") / "checkpoints" / "last" / "pretrained_model"
     if not checkpoint.is_dir():
         parser.error(f"--work-dir: no {checkpoint} (run benchmarks/pusht.py --settings image --peers quest first)")
     policy = QuestPolicy.from_pretrained(checkpoint).eval()
     preprocess, _ = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
-    dataset = LeRobotDataset("local/pusht_image", root=args.work_dir / "pusht_image")
+    recording = pusht.recording_dir(args.work_dir, "image")
+    dataset = LeRobotDataset(f"local/{recording.name}", root=recording)
     env = make_pusht_env(obs_type="pixels_agent_pos")
     episodes = min(args.episodes, dataset.meta.total_episodes)
 
@@ -63,7 +63,7 @@ def main() -> None:
     for episode in range(episodes):
         start = int(dataset.meta.episodes[episode]["dataset_from_index"])
         first, second = dataset[start], dataset[start + 1]
-        obs, _ = env.reset(seed=TRAIN_SEED_OFFSET + SEED + episode)  # the expert solved every reset (pusht.py)
+        obs, _ = env.reset(seed=TRAIN_SEED_OFFSET + pusht.SEED + episode)  # the expert solved every reset (pusht.py)
         raw = torch.from_numpy(np.asarray(obs["pixels"])).permute(2, 0, 1).float() / 255
         diff = (raw - first["observation.image"]).abs() * 255
         pixel_mean.append(diff.mean().item())

@@ -125,9 +125,7 @@ def test_image_epoch_caps_name_a_peer_or_lerobots_image_peers():
     sys.path.insert(0, str(BENCHMARKS))
     import pusht as bench
 
-    args = bench.argparse.ArgumentParser()
-    args.add_argument("--max-image-epochs", nargs="+", type=bench.image_cap, default=())
-    caps = args.parse_args(["--max-image-epochs", "10", "vqbet=5", "quest_vqbet=8"]).max_image_epochs
+    caps = [bench.image_cap(item) for item in ("10", "vqbet=5", "quest_vqbet=8")]
     assert bench.image_caps(caps) == {"vqbet": 5, "diffusion": 10, "act": 10, "quest_vqbet": 8}
     for bad, message in (("qest=3", "'qest' is not an image peer"), ("act=0", "positive integer")):
         with pytest.raises(bench.argparse.ArgumentTypeError, match=message):
