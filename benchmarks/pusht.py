@@ -9,7 +9,9 @@ step of each episode: the reward VQ-BeT's and Diffusion Policy's PushT envs retu
 `avg_max_reward`, with success against epochs (a checkpoint every `curve_every` epochs).
 
 Settings: "state" (`environment_state_agent_pos`: 16 keypoints + agent position; LeRobot's vqbet needs a camera
-and sits it out) and "image" (`pixels_agent_pos`: 96x96 camera + agent position). The two-stage peers spend
+and sits it out), "image" (`pixels_agent_pos`: 96x96 camera + agent position, the camera stored as video as in the
+Hub's lerobot/pusht) and "image_png" (the same episodes and camera stored losslessly as PNG in the rows: what the
+video codec costs a policy that is evaluated on the env's raw renders). The two-stage peers spend
 `tokenizer_epochs` on their tokenizer and the rest on the prior; the others train for all of them. A peer too slow
 for the budget on 2 cores gets `max_epochs[peer]` (its epochs are printed beside its numbers).
 
@@ -40,10 +42,14 @@ import harness
 
 SEED = 0
 EVAL_SEED = 1000
-SETTINGS = {"state": "environment_state_agent_pos", "image": "pixels_agent_pos"}
+SETTINGS = {"state": "environment_state_agent_pos", "image": "pixels_agent_pos", "image_png": "pixels_agent_pos"}
+IMAGE_SETTINGS = ("image", "image_png")
+TITLES = {"state": "State PushT", "image": "Image PushT", "image_png": "Image PushT, frames stored as PNG"}
+RECORDING_ARGS = {"image_png": {"video": False}}  # what a setting's recording changes of the generator's defaults
 PEERS = {"state": ("quest", "quest_vqbet", "diffusion", "act"),
-         "image": ("quest", "quest_vqbet", "vqbet", "diffusion", "act")}
-PAPER = {"state": 0.78, "image": 0.68}  # VQ-BeT's final coverage on PushT (paper Table 2, human demonstrations)
+         **{s: ("quest", "quest_vqbet", "vqbet", "diffusion", "act") for s in IMAGE_SETTINGS}}
+# VQ-BeT's final coverage on PushT (paper Table 2, human demonstrations)
+PAPER = {"state": 0.78, **{s: 0.68 for s in IMAGE_SETTINGS}}
 # LeRobot's peers as they are configured for PushT (the Hub's diffusion_pusht: 2 observations, horizon 16, 8
 # actions per plan, 84x84 random crops) with nothing downloaded (no ImageNet weights, GroupNorm) and, for a CPU,
 # diffusion's smaller U-Net with 10 DDIM steps. ACT has no PushT preset: chunks of 16 as diffusion's horizon, and
@@ -81,7 +87,7 @@ class Mode:
     curve_every: int = 0  # evaluate a checkpoint every this many epochs past the tokenizer stage (0: the last)
     episode_length: int = 300  # LeRobot's pusht default
     eval_batch: int = 10
-    # Epochs a slow peer gets instead of the full budget, per setting: {"image": {"vqbet": 6}}.
+    # Epochs a slow peer gets instead of the full budget, per camera setting: {"image": {"vqbet": 6}}.
     max_epochs: dict[str, dict[str, int]] = field(default_factory=dict)
     settings: tuple[str, ...] = ("state", "image")  # what runs unless --settings says otherwise
     # lerobot-train's data loader workers: LeRobot's per-sample queries of the action window cost more than a
@@ -115,7 +121,7 @@ def peer_args(peer: str, setting: str, tokenizer_steps: int) -> list[str]:
                 f"--policy.tokenizer_steps={tokenizer_steps}"]
     if peer == "vqbet":
         return harness.peer_args("vqbet", tokenizer_steps)
-    return [*LEROBOT_PEER_ARGS[peer], *(IMAGE_ARGS.get(peer, ()) if setting == "image" else ())]
+    return [*LEROBOT_PEER_ARGS[peer], *(IMAGE_ARGS.get(peer, ()) if setting in IMAGE_SETTINGS else ())]
 
 
 def evaluate(checkpoint: Path, setting: str, mode: Mode, overrides: dict | None = None,
@@ -213,7 +219,7 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
              "Coverage is gym-pusht's reward, clip(coverage / 0.95, 0, 1): final = at the episode's last step, "
              f"max = its best step (VQ-BeT's metrics). Video decoding: {meta['video_backend']}.", ""]
     for setting, peers in results.items():
-        lines += [f"## {setting.capitalize()} PushT (`--env.obs_type={SETTINGS[setting]}`)", ""]
+        lines += [f"## {TITLES[setting]} (`--env.obs_type={SETTINGS[setting]}`)", ""]
         rows = [[peer, r["epochs"], r["metrics"]["final_coverage"], r["metrics"].get("final_coverage_sem"),
                  r["metrics"]["max_coverage"], r["metrics"]["pc_success"], r["train"]["wall_s"] / 60,
                  r["train"]["update_s"]] for peer, r in peers.items()]
@@ -243,7 +249,8 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
             rows = [[e, *(r["curve"].get(e, r["curve"].get(str(e), {})).get(metric) for r in peers.values())]
                     for e in epochs]
             lines += harness.md_table(["epochs", *peers], rows)
-        lines += ["", f"VQ-BeT paper, {setting} PushT (human demonstrations): final coverage {PAPER[setting]}.", ""]
+        lines += ["", f"VQ-BeT paper, {TITLES[setting]} (human demonstrations): final coverage {PAPER[setting]}.",
+                  ""]
     lines += ["## Targets", ""]
     lines += harness.md_table(["target", "measured", "met"], targets(results))
     return "\n".join(lines) + "\n"
@@ -276,11 +283,11 @@ def targets(results: dict) -> list[list[object]]:
         if {"quest", "quest_vqbet"} <= set(final) and setting == "state":
             rows.append(row("state: quest >= quest_vqbet (final coverage)", final["quest"] >= final["quest_vqbet"],
                             f"{final['quest']:.3f} vs {final['quest_vqbet']:.3f}"))
-        for ours in (p for p in ("quest", "quest_vqbet") if p in peers and setting == "image"):
+        for ours in (p for p in ("quest", "quest_vqbet") if p in peers and setting in IMAGE_SETTINGS):
             for theirs in (p for p in ("vqbet", "diffusion") if p in peers):
                 budget = min(peers[theirs]["epochs"], peers[ours]["epochs"])
                 mine, other = (at_epochs(peers[p], budget)["final_coverage"] for p in (ours, theirs))
-                rows.append(row(f"image: {ours} final coverage >= {theirs}'s at {budget} epochs", mine >= other,
+                rows.append(row(f"{setting}: {ours} final coverage >= {theirs}'s at {budget} epochs", mine >= other,
                                 f"{mine:.3f} vs {other:.3f}"))
         if lerobot:
             best = max(lerobot, key=lambda p: success[p])
@@ -320,7 +327,7 @@ def plot(results: dict, path: Path, key: str = "metrics") -> None:
             ax.set_ylim(0, 1)
             ax.set_ylabel("coverage")
             ax.legend(fontsize=8)
-        ax.set_title(f"{setting} PushT")
+        ax.set_title(TITLES[setting])
         ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -362,7 +369,7 @@ def main() -> None:
                         help="lerobot-train's --seed (weights, batch order); the demonstrations and the evaluation "
                              "episodes stay the same")
     args = parser.parse_args()
-    caps = {"image": image_caps(args.max_image_epochs)} if args.max_image_epochs else None
+    caps = {s: image_caps(args.max_image_epochs) for s in IMAGE_SETTINGS} if args.max_image_epochs else None
     mode = harness.resolve_mode(args, MODES, settings=args.settings and tuple(args.settings), max_epochs=caps)
     if args.training_resets and mode.episodes > mode.demos:
         parser.error(f"--training-resets: --episodes {mode.episodes} is more than the {mode.demos} demonstrations")
@@ -373,7 +380,8 @@ def main() -> None:
         results = {}
         for setting in mode.settings:
             data, expert = harness.record({"env": "pusht", "obs_type": SETTINGS[setting],
-                                           "episodes_per_task": mode.demos, "seed": SEED, "noise": mode.noise},
+                                           "episodes_per_task": mode.demos, "seed": SEED, "noise": mode.noise,
+                                           **RECORDING_ARGS.get(setting, {})},
                                           recording_dir(work, setting))
             frames = harness.dataset_frames(data)
             spe = harness.steps_per_epoch(data, mode.batch_size)

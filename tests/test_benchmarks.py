@@ -157,6 +157,19 @@ def test_image_targets_hold_our_checkpoint_at_a_capped_peers_epochs_against_it()
     results["image"]["diffusion"] = peer(12, 0.05, {12.0: 0.05})
     with pytest.raises(ValueError, match="no checkpoint after 12 epochs"):
         bench.targets(results)
+    results = {"image_png": {"quest": peer(35, 0.5, {10.0: 0.1, 35.0: 0.5}), "diffusion": peer(10, 0.05, {10.0: 0.05})}}
+    rows = {name: (shown, met) for name, shown, met in bench.targets(results)}
+    assert rows["image_png: quest final coverage >= diffusion's at 10 epochs"] == ("0.100 vs 0.050", "yes")
+
+
+def test_both_camera_settings_give_the_peers_the_same_flags():
+    sys.path.insert(0, str(BENCHMARKS))
+    import pusht as bench
+
+    assert bench.SETTINGS["image_png"] == bench.SETTINGS["image"] and bench.PEERS["image_png"] == bench.PEERS["image"]
+    for setting in bench.IMAGE_SETTINGS:
+        assert "--policy.crop_shape=[84,84]" in bench.peer_args("diffusion", setting, 0)
+    assert "--policy.crop_shape=[84,84]" not in bench.peer_args("diffusion", "state", 0)
 
 
 def test_every_inference_variant_sets_fields_its_peer_has():
