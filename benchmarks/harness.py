@@ -285,6 +285,14 @@ def checkpoints(output_dir: Path) -> dict[int, Path]:
             if d.name.isdigit()}
 
 
+def curve_checkpoints(output_dir: Path, curve_steps: int) -> dict[int, Path]:
+    """The checkpoints a success curve evaluates, by step: every `curve_steps`-th (0: none) and the last. A run saved
+    more often (a benchmark's `--save-every`, so that a slow run stopped mid-way loses less) keeps the others only to
+    resume from."""
+    saved = checkpoints(output_dir)
+    return {step: path for step, path in saved.items() if step == max(saved) or curve_steps and step % curve_steps == 0}
+
+
 def dataset_frames(root: Path) -> int:
     return json.loads((root / "meta" / "info.json").read_text())["total_frames"]
 
@@ -312,7 +320,7 @@ def evaluate(policy_dir: Path, env_cfg, n_episodes: int, batch_size: int, seed: 
     as `n_action_steps`). Returns `eval_policy_all`'s metrics; with `episode_data` (single-task envs only)
     `eval_policy`'s, whose "episodes" entry holds every step's observations.
     """
-    import lerobot_policy_quest  # noqa: F401  (registers quest, quest_vqbet and the envs, as LeRobot's plugin scan does)
+    import lerobot_policy_quest  # noqa: F401  (registers our policies and envs, as LeRobot's plugin scan does)
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.envs.factory import make_env, make_env_pre_post_processors
     from lerobot.envs.utils import close_envs

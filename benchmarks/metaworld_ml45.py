@@ -94,6 +94,7 @@ class Mode:
     finetune_epochs: int  # epochs of the few-shot data, from the multitask checkpoint
     quest_preset: str
     curve_every: int = 0  # evaluate a checkpoint every this many epochs past the tokenizer stage (0: the last)
+    save_every: int = 0  # save a checkpoint every this many epochs, to resume from (0: curve_every's)
     # Few-shot seeds: seed s draws other demonstrations of the held-out tasks, fine-tunes with another seed and
     # evaluates on other episodes; the tables give mean and std across seeds.
     seeds: int = 1
@@ -483,9 +484,9 @@ def pretrain(peer: str, mode: Mode, data: Path, work: Path, spe: int) -> dict:
     policy_args = harness.peer_args(peer, mode.tokenizer_epochs * spe, mode.quest_preset, mode.diffusion_args)
     out = work / f"{peer}_multitask"
     trained = harness.train(policy_args, data, out, total, mode.batch_size, SEED,
-                            save_freq=mode.curve_every * spe or None)
+                            save_freq=(mode.save_every or mode.curve_every) * spe or None)
     curve, multitask = {}, {}
-    for step, checkpoint in harness.checkpoints(out).items():
+    for step, checkpoint in harness.curve_checkpoints(out, mode.curve_every * spe).items():
         epoch = round(step / spe, 2)
         if epoch > first_epoch or step == total:
             multitask = evaluate(checkpoint, mode.tasks, mode, mode.episodes, EVAL_SEED, replan)

@@ -21,8 +21,8 @@ for the budget on 2 cores gets `max_epochs[peer]` (its epochs are printed beside
     .venv/bin/python benchmarks/pusht.py --medium --peers quest quest_history2 --name pusht_history   # an ablation
 
 A kept `--work-dir` reuses finished recordings, runs and evaluations and resumes an interrupted training run from
-its last checkpoint (one every `curve_every` epochs), so a run can be split over processes or sessions and finished
-by a last call with every peer. `--train-seed` trains every named peer again from another lerobot-train seed (its
+its last checkpoint (one every `curve_every` epochs, or `--save-every`), so a run can be split over processes or
+sessions and finished by a last call with every peer. `--train-seed` trains every named peer again from another lerobot-train seed (its
 runs kept beside the first seed's). Writes benchmarks/results/pusht[_<mode>][_<settings>][_seed<N>].{md,json,png}
 and <name>_curve.png.
 """
@@ -85,6 +85,9 @@ class Mode:
     batch_size: int
     episodes: int  # evaluation episodes (one batch of `eval_batch` envs at a time)
     curve_every: int = 0  # evaluate a checkpoint every this many epochs past the tokenizer stage (0: the last)
+    # Save a checkpoint every this many epochs (0: curve_every's), evaluated only where the curve has a point: for a
+    # peer whose curve_every epochs take longer than what is left of a session, so that the next one resumes it.
+    save_every: int = 0
     episode_length: int = 300  # LeRobot's pusht default
     eval_batch: int = 10
     # Epochs a slow peer gets instead of the full budget, per camera setting: {"image": {"vqbet": 6}}.
@@ -185,9 +188,9 @@ def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: i
     print(f"... {setting} {peer}: {epochs} epochs, {total} steps", flush=True)
     out = run_dir(work, setting, peer, train_seed)
     trained = harness.train(peer_args(peer, setting, tokenizer_steps), data, out, total, mode.batch_size, train_seed,
-                            save_freq=mode.curve_every * spe or None, num_workers=mode.num_workers)
+                            save_freq=(mode.save_every or mode.curve_every) * spe or None, num_workers=mode.num_workers)
     curve, last = {}, {}
-    checkpoints = harness.checkpoints(out)
+    checkpoints = harness.curve_checkpoints(out, mode.curve_every * spe)
     last_checkpoint = checkpoints[max(checkpoints)]
     for step, checkpoint in checkpoints.items():
         epoch = round(step / spe, 2)

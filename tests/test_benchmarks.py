@@ -321,3 +321,16 @@ def test_pusht_benchmark_smoke(tmp_path):
                     "--episodes", "1", "--results-dir", str(tmp_path)], check=True, capture_output=True, timeout=300)
     codec = json.loads((tmp_path / "pusht_codec.json").read_text())
     assert len(codec["codec_tv"]) == 1 and 0 <= codec["codec_tv"][0] <= 1 and codec["pixel_mean"][0] < 10
+
+
+def test_a_run_saved_more_often_than_its_curve_is_evaluated_only_on_the_curve(tmp_path):
+    """`--save-every` checkpoints are for resuming: the curve stays the one `curve_every` asks for, plus the last."""
+    sys.path.insert(0, str(BENCHMARKS))
+    import harness
+
+    for step in (97, 194, 291, 388, 400):
+        (tmp_path / "checkpoints" / f"{step:06d}" / "pretrained_model").mkdir(parents=True)
+    (tmp_path / "checkpoints" / "last").symlink_to(tmp_path / "checkpoints" / "000400")
+    assert sorted(harness.curve_checkpoints(tmp_path, 194)) == [194, 388, 400]
+    assert sorted(harness.curve_checkpoints(tmp_path, 0)) == [400]
+    assert harness.curve_checkpoints(tmp_path, 194)[194] == tmp_path / "checkpoints" / "000194" / "pretrained_model"
