@@ -228,9 +228,9 @@ def record(settings: dict, root: Path) -> tuple[Path, str | None]:
             saved = json.loads(marker.read_text())
             if saved.get("settings") == settings:
                 return root, saved.get("expert")
-        report = ExpertReport()
+        report, start = ExpertReport(), time.perf_counter()
         generate(GenerateConfig(**settings, root=root, repo_id=f"local/{root.name}", overwrite=True), report)
-        expert = str(report) if report.attempts else None
+        expert = f"{report}, recorded in {(time.perf_counter() - start) / 60:.1f} min" if report.attempts else None
         marker.write_text(json.dumps({"settings": settings, "expert": expert}))
         return root, expert
 

@@ -304,7 +304,7 @@ def test_pusht_benchmark_smoke(tmp_path):
     assert out["results"]["image"]["vqbet"]["inference"] == {}
     # The tokenizer-stage checkpoint (epoch 1) of a two-stage peer is not evaluated; the last one is.
     assert list(out["results"]["image"]["quest"]["curve"]) == ["2.0"]
-    assert "successful" in out["meta"]["expert"]
+    assert "successful" in out["meta"]["expert"] and "recorded in" in out["meta"]["expert"]
     # --training-resets evaluates the last checkpoint again from the demonstrations' own first reset state.
     last = tmp_path / "work" / "state_quest" / "checkpoints" / "last"
     assert {"pusht_eval_1x5_seed1000.json", "pusht_eval_1x5_seed1000000.json"} <= {

@@ -12,7 +12,7 @@ from tests.conftest import TINY_QUEST, load_json, run_cli, train
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_quest.data.generate import GenerateConfig, generate
-from lerobot_quest.data.pusht import TRAIN_SEED_OFFSET, PushSimulator, Tee
+from lerobot_quest.data.pusht import TRAIN_SEED_OFFSET, PushSimulator, Tee, pusht_episodes
 from lerobot_quest.envs.pusht import PUSHT_TASK, make_pusht_env
 
 SEED = 3
@@ -71,6 +71,18 @@ def test_private_simulator_follows_the_env_step_for_step():
         moved = max(moved, float(np.linalg.norm(np.array(world.block.position) - block)))
     env.close()
     assert moved > 5.0  # the T was pushed, not just left alone
+
+
+def test_the_expert_records_the_pinned_episodes():
+    """The committed PushT benchmarks (benchmarks/pusht.py) regenerate their demonstrations on every fresh machine:
+    a planner change that alters a decision (a faster geometry routine that rounds differently, a new candidate
+    push) would make their numbers irreproducible. The first two episodes of seed 0, as every benchmark records them
+    (5 % perturbation steps), pinned: their lengths, and their actions summed."""
+    episodes = [np.stack([frame["action"] for frame in episode]).astype(np.float64)
+                for episode in pusht_episodes(2, 0, 0.05, 300, "environment_state_agent_pos")]
+    assert [len(e) for e in episodes] == [111, 170]
+    np.testing.assert_allclose([e.sum(0) for e in episodes], [[28978.395233, 30315.747047],
+                                                              [38711.503495, 59439.494354]], rtol=1e-9)
 
 
 def test_tee_geometry_is_gym_pusht_s():

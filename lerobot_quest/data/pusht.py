@@ -13,8 +13,10 @@ The expert reads the simulator state (privileged); the recorded observations are
 
 from __future__ import annotations
 
+import functools
 import heapq
 import logging
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 
@@ -49,13 +51,15 @@ def _to_world(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
 
 
 def _closest_point(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The point of segment a-b nearest to p."""
-    ab = b - a
-    return a + np.clip(np.dot(p - a, ab) / np.dot(ab, ab), 0.0, 1.0) * ab
+    """The point of segment a-b nearest to p (in scalars: the planner calls it ~10^4 times a plan)."""
+    abx, aby = b[0] - a[0], b[1] - a[1]
+    t = min(max(((p[0] - a[0]) * abx + (p[1] - a[1]) * aby) / (abx * abx + aby * aby), 0.0), 1.0)
+    return np.array([a[0] + t * abx, a[1] + t * aby])
 
 
 def _segment_point_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.linalg.norm(p - _closest_point(p, a, b)))
+    c = _closest_point(p, a, b)
+    return math.hypot(p[0] - c[0], p[1] - c[1])
 
 
 def _segments_distance(p: np.ndarray, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
@@ -121,10 +125,14 @@ class Tee:
         """(N, 3) block poses [x, y, angle] -> (N, 16) keypoints, as gym-pusht's `environment_state` gives them."""
         return np.stack([_to_world(self.keypoints, pose) for pose in poses]).reshape(len(poses), 16)
 
-    def pose_error(self, pose: np.ndarray, target: np.ndarray = GOAL_POSE) -> float:
-        """Mean keypoint distance (px) between the T at `pose` and at `target`."""
-        return float(np.linalg.norm(_to_world(self.keypoints, pose) - _to_world(self.keypoints, target), axis=1)
-                     .mean())
+    def pose_error(self, pose: np.ndarray, target: np.ndarray | None = None) -> float:
+        """Mean keypoint distance (px) between the T at `pose` and at `target` (default: the goal)."""
+        at_target = self.goal_keypoints if target is None else _to_world(self.keypoints, target)
+        return float(np.linalg.norm(_to_world(self.keypoints, pose) - at_target, axis=1).mean())
+
+    @functools.cached_property
+    def goal_keypoints(self) -> np.ndarray:
+        return _to_world(self.keypoints, GOAL_POSE)
 
 
 class PushSimulator:
@@ -188,6 +196,7 @@ class PushTExpert:
         self.tee = tee
         self.simulator = PushSimulator(env)
         self.push: Push | None = None
+        self._legs_outline, self._legs_clear = b"", {}
 
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         block = self.env.block
@@ -269,11 +278,6 @@ class PushTExpert:
             outward = (outline[i] - before) / np.linalg.norm(outline[i] - before) + \
                 (outline[i] - after) / np.linalg.norm(outline[i] - after)
             nodes.append(outline[i] + outward / np.linalg.norm(outward) * (CLEARANCE + 3) * np.sqrt(2))
-        edges = _edges(outline)
-
-        def clear(p: np.ndarray, q: np.ndarray) -> bool:
-            return all(_segments_distance(p, q, a, b) >= CLEARANCE - 1.0 for a, b in edges)
-
         distance, previous, queue = {0: 0.0}, {}, [(0.0, 0)]
         while queue:
             so_far, i = heapq.heappop(queue)
@@ -287,10 +291,20 @@ class PushTExpert:
                 continue
             for j in range(1, len(nodes)):
                 step = float(np.linalg.norm(nodes[j] - nodes[i]))
-                if j != i and so_far + step < distance.get(j, np.inf) and clear(nodes[i], nodes[j]):
+                if j != i and so_far + step < distance.get(j, np.inf) and self._clear(nodes[i], nodes[j], outline):
                     distance[j], previous[j] = so_far + step, i
                     heapq.heappush(queue, (so_far + step, j))
         return None
+
+    def _clear(self, p: np.ndarray, q: np.ndarray, outline: np.ndarray) -> bool:
+        """Whether the agent walking p-q stays clear of the T at `outline`. Remembered per outline: a plan's 12
+        candidate walks, and the steps of a walk while the T rests, share their legs between the T's corners."""
+        if outline.tobytes() != self._legs_outline:
+            self._legs_outline, self._legs_clear = outline.tobytes(), {}
+        leg = p.tobytes() + q.tobytes()
+        if leg not in self._legs_clear:
+            self._legs_clear[leg] = all(_segments_distance(p, q, a, b) >= CLEARANCE - 1.0 for a, b in _edges(outline))
+        return self._legs_clear[leg]
 
     @staticmethod
     def _backed_off(point: np.ndarray, outline: np.ndarray) -> np.ndarray:
