@@ -164,7 +164,8 @@ def async_inference(name: str, policy: Path, seconds: float, actions_per_chunk: 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--policy", type=Path, required=True, help="a PushT image policy checkpoint (observation.image)")
+    parser.add_argument("--policy", type=Path, required=True,
+                        help="a PushT image policy checkpoint (observation.image)")
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--rollout-fps", type=float, default=50.0)
     parser.add_argument("--async-seconds", type=float, default=30.0)

@@ -22,8 +22,8 @@ for the budget on 2 cores gets `max_epochs[peer]` (its epochs are printed beside
 
 A kept `--work-dir` reuses finished recordings, runs and evaluations and resumes an interrupted training run from
 its last checkpoint (one every `curve_every` epochs, or `--save-every`), so a run can be split over processes or
-sessions and finished by a last call with every peer. `--train-seed` trains every named peer again from another lerobot-train seed (its
-runs kept beside the first seed's). Writes benchmarks/results/pusht[_<mode>][_<settings>][_seed<N>].{md,json,png}
+sessions and finished by a last call with every peer. `--train-seed` trains every named peer again from another
+lerobot-train seed (its runs kept beside the first seed's). Writes benchmarks/results/pusht[_<mode>][_<settings>][_seed<N>].{md,json,png}
 and <name>_curve.png.
 """
 
