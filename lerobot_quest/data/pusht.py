@@ -196,7 +196,7 @@ class PushTExpert:
         self.tee = tee
         self.simulator = PushSimulator(env)
         self.push: Push | None = None
-        self._legs_outline, self._legs_clear = b"", {}
+        self._legs_outline, self._legs_edges, self._legs_clear = b"", [], {}
 
     def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         block = self.env.block
@@ -299,11 +299,12 @@ class PushTExpert:
     def _clear(self, p: np.ndarray, q: np.ndarray, outline: np.ndarray) -> bool:
         """Whether the agent walking p-q stays clear of the T at `outline`. Remembered per outline: a plan's 12
         candidate walks, and the steps of a walk while the T rests, share their legs between the T's corners."""
-        if outline.tobytes() != self._legs_outline:
-            self._legs_outline, self._legs_clear = outline.tobytes(), {}
+        key = outline.tobytes()
+        if key != self._legs_outline:
+            self._legs_outline, self._legs_edges, self._legs_clear = key, _edges(outline), {}
         leg = p.tobytes() + q.tobytes()
         if leg not in self._legs_clear:
-            self._legs_clear[leg] = all(_segments_distance(p, q, a, b) >= CLEARANCE - 1.0 for a, b in _edges(outline))
+            self._legs_clear[leg] = all(_segments_distance(p, q, a, b) >= CLEARANCE - 1.0 for a, b in self._legs_edges)
         return self._legs_clear[leg]
 
     @staticmethod
