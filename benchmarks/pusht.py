@@ -23,8 +23,8 @@ for the budget on 2 cores gets `max_epochs[peer]` (its epochs are printed beside
 A kept `--work-dir` reuses finished recordings, runs and evaluations and resumes an interrupted training run from
 its last checkpoint (one every `curve_every` epochs, or `--save-every`), so a run can be split over processes or
 sessions and finished by a last call with every peer. `--train-seed` trains every named peer again from another
-lerobot-train seed (its runs kept beside the first seed's). Writes benchmarks/results/pusht[_<mode>][_<settings>][_seed<N>].{md,json,png}
-and <name>_curve.png.
+lerobot-train seed (its runs kept beside the first seed's). Writes
+benchmarks/results/pusht[_<mode>][_<settings>][_seed<N>].{md,json,png} and <name>_curve.png.
 """
 
 from __future__ import annotations
@@ -42,14 +42,28 @@ import harness
 
 SEED = 0
 EVAL_SEED = 1000
-SETTINGS = {"state": "environment_state_agent_pos", "image": "pixels_agent_pos", "image_png": "pixels_agent_pos"}
-IMAGE_SETTINGS = ("image", "image_png")
-TITLES = {"state": "State PushT", "image": "Image PushT", "image_png": "Image PushT, frames stored as PNG"}
-RECORDING_ARGS = {"image_png": {"video": False}}  # what a setting's recording changes of the generator's defaults
-PEERS = {"state": ("quest", "quest_vqbet", "diffusion", "act"),
-         **{s: ("quest", "quest_vqbet", "vqbet", "diffusion", "act") for s in IMAGE_SETTINGS}}
-# VQ-BeT's final coverage on PushT (paper Table 2, human demonstrations)
-PAPER = {"state": 0.78, **{s: 0.68 for s in IMAGE_SETTINGS}}
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One way the same demonstrations are recorded and observed."""
+    obs_type: str  # gym-pusht's / `--env.obs_type`
+    title: str
+    peers: tuple[str, ...]
+    paper: float  # VQ-BeT's final coverage on it (paper Table 2, human demonstrations)
+    camera: bool = False
+    video: bool = True  # a camera stored as video, as in the Hub's lerobot/pusht (False: lossless PNG rows)
+
+
+IMAGE_PEERS = ("quest", "quest_vqbet", "vqbet", "diffusion", "act")
+SETTINGS = {
+    "state": Setting("environment_state_agent_pos", "State PushT", ("quest", "quest_vqbet", "diffusion", "act"),
+                     0.78),
+    "image": Setting("pixels_agent_pos", "Image PushT", IMAGE_PEERS, 0.68, camera=True),
+    "image_png": Setting("pixels_agent_pos", "Image PushT, frames stored as PNG", IMAGE_PEERS, 0.68, camera=True,
+                         video=False),
+}
+CAMERA_SETTINGS = tuple(name for name, setting in SETTINGS.items() if setting.camera)
 # LeRobot's peers as they are configured for PushT (the Hub's diffusion_pusht: 2 observations, horizon 16, 8
 # actions per plan, 84x84 random crops) with nothing downloaded (no ImageNet weights, GroupNorm) and, for a CPU,
 # diffusion's smaller U-Net with 10 DDIM steps. ACT has no PushT preset: chunks of 16 as diffusion's horizon, and
@@ -124,7 +138,7 @@ def peer_args(peer: str, setting: str, tokenizer_steps: int) -> list[str]:
                 f"--policy.tokenizer_steps={tokenizer_steps}"]
     if peer == "vqbet":
         return harness.peer_args("vqbet", tokenizer_steps)
-    return [*LEROBOT_PEER_ARGS[peer], *(IMAGE_ARGS.get(peer, ()) if setting in IMAGE_SETTINGS else ())]
+    return [*LEROBOT_PEER_ARGS[peer], *(IMAGE_ARGS.get(peer, ()) if SETTINGS[setting].camera else ())]
 
 
 def evaluate(checkpoint: Path, setting: str, mode: Mode, overrides: dict | None = None,
@@ -134,7 +148,7 @@ def evaluate(checkpoint: Path, setting: str, mode: Mode, overrides: dict | None 
     from lerobot.envs.configs import PushtEnv
 
     # The env renders 96x96 frames whatever its config says; declare that size (LeRobot's default claims 384).
-    env = PushtEnv(obs_type=SETTINGS[setting], episode_length=mode.episode_length, observation_height=96,
+    env = PushtEnv(obs_type=SETTINGS[setting].obs_type, episode_length=mode.episode_length, observation_height=96,
                    observation_width=96)
 
     def run() -> dict[str, float]:
@@ -222,7 +236,7 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
              "Coverage is gym-pusht's reward, clip(coverage / 0.95, 0, 1): final = at the episode's last step, "
              f"max = its best step (VQ-BeT's metrics). Video decoding: {meta['video_backend']}.", ""]
     for setting, peers in results.items():
-        lines += [f"## {TITLES[setting]} (`--env.obs_type={SETTINGS[setting]}`)", ""]
+        lines += [f"## {SETTINGS[setting].title} (`--env.obs_type={SETTINGS[setting].obs_type}`)", ""]
         rows = [[peer, r["epochs"], r["metrics"]["final_coverage"], r["metrics"].get("final_coverage_sem"),
                  r["metrics"]["max_coverage"], r["metrics"]["pc_success"], r["train"]["wall_s"] / 60,
                  r["train"]["update_s"]] for peer, r in peers.items()]
@@ -252,8 +266,8 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
             rows = [[e, *(r["curve"].get(e, r["curve"].get(str(e), {})).get(metric) for r in peers.values())]
                     for e in epochs]
             lines += harness.md_table(["epochs", *peers], rows)
-        lines += ["", f"VQ-BeT paper, {TITLES[setting]} (human demonstrations): final coverage {PAPER[setting]}.",
-                  ""]
+        lines += ["", f"VQ-BeT paper, {SETTINGS[setting].title} (human demonstrations): final coverage "
+                  f"{SETTINGS[setting].paper}.", ""]
     lines += ["## Targets", ""]
     lines += harness.md_table(["target", "measured", "met"], targets(results))
     return "\n".join(lines) + "\n"
@@ -279,14 +293,15 @@ def targets(results: dict) -> list[list[object]]:
         final = {p: r["metrics"]["final_coverage"] for p, r in peers.items()}
         success = {p: r["metrics"]["pc_success"] for p, r in peers.items()}
         lerobot = [p for p in peers if not p.startswith("quest")]
+        paper = SETTINGS[setting].paper
         for ours in ("quest", "quest_vqbet"):
             if ours in final:
-                rows.append(row(f"{setting}: {ours} final coverage >= {PAPER[setting]}", final[ours] >= PAPER[setting],
+                rows.append(row(f"{setting}: {ours} final coverage >= {paper}", final[ours] >= paper,
                                 f"{final[ours]:.3f}"))
         if {"quest", "quest_vqbet"} <= set(final) and setting == "state":
             rows.append(row("state: quest >= quest_vqbet (final coverage)", final["quest"] >= final["quest_vqbet"],
                             f"{final['quest']:.3f} vs {final['quest_vqbet']:.3f}"))
-        for ours in (p for p in ("quest", "quest_vqbet") if p in peers and setting in IMAGE_SETTINGS):
+        for ours in (p for p in ("quest", "quest_vqbet") if p in peers and SETTINGS[setting].camera):
             for theirs in (p for p in ("vqbet", "diffusion") if p in peers):
                 budget = min(peers[theirs]["epochs"], peers[ours]["epochs"])
                 mine, other = (at_epochs(peers[p], budget)["final_coverage"] for p in (ours, theirs))
@@ -325,12 +340,12 @@ def plot(results: dict, path: Path, key: str = "metrics") -> None:
             for i, metric in enumerate(("final_coverage", "max_coverage")):
                 ax.bar([x + (i - 0.5) * 0.4 for x in range(len(names))],
                        [peers[p]["metrics"][metric] for p in names], 0.4, label=metric.replace("_", " "))
-            ax.axhline(PAPER[setting], color="gray", linestyle="--", linewidth=1, label="VQ-BeT paper (final)")
+            ax.axhline(SETTINGS[setting].paper, color="gray", linestyle="--", linewidth=1, label="VQ-BeT paper (final)")
             ax.set_xticks(range(len(names)), [f"{p}\n{peers[p]['epochs']} ep" for p in names], fontsize=8)
             ax.set_ylim(0, 1)
             ax.set_ylabel("coverage")
             ax.legend(fontsize=8)
-        ax.set_title(TITLES[setting])
+        ax.set_title(SETTINGS[setting].title)
         ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -340,8 +355,8 @@ def plot(results: dict, path: Path, key: str = "metrics") -> None:
 def image_cap(text: str) -> list[tuple[str, int]]:
     """One `--max-image-epochs` item: `N` (LeRobot's image peers) or `PEER=N`, as (peer, epochs) pairs."""
     peer, _, epochs = text.rpartition("=")
-    if peer and peer not in PEERS["image"]:
-        raise argparse.ArgumentTypeError(f"{peer!r} is not an image peer ({', '.join(PEERS['image'])})")
+    if peer and peer not in IMAGE_PEERS:
+        raise argparse.ArgumentTypeError(f"{peer!r} is not an image peer ({', '.join(IMAGE_PEERS)})")
     if not epochs.isdigit() or int(epochs) < 1:
         raise argparse.ArgumentTypeError(f"{text!r}: the epochs must be a positive integer")
     return [(p, int(epochs)) for p in ((peer,) if peer else LEROBOT_IMAGE_PEERS)]
@@ -358,7 +373,8 @@ def main() -> None:
     parser.add_argument("--max-image-epochs", nargs="+", type=image_cap, default=(), metavar="[PEER=]N",
                         help="cap image peers' epochs: N caps LeRobot's (vqbet, diffusion, act), PEER=N one peer "
                              "(e.g. quest_vqbet=10: its 5-frame window costs 5x quest's camera update)")
-    parser.add_argument("--peers", nargs="+", choices=sorted({p for ps in PEERS.values() for p in ps}) + ABLATIONS,
+    every_peer = sorted({p for setting in SETTINGS.values() for p in setting.peers})
+    parser.add_argument("--peers", nargs="+", choices=every_peer + ABLATIONS,
                         help="default: every peer of each setting; ablations (variants of quest) when named")
     parser.add_argument("--inference-variants", nargs="+", choices=sorted(INFERENCE_VARIANTS), default=(),
                         help="also evaluate the last checkpoints of the peers they apply to with these changes")
@@ -372,7 +388,7 @@ def main() -> None:
                         help="lerobot-train's --seed (weights, batch order); the demonstrations and the evaluation "
                              "episodes stay the same")
     args = parser.parse_args()
-    caps = {s: image_caps(args.max_image_epochs) for s in IMAGE_SETTINGS} if args.max_image_epochs else None
+    caps = {s: image_caps(args.max_image_epochs) for s in CAMERA_SETTINGS} if args.max_image_epochs else None
     mode = harness.resolve_mode(args, MODES, settings=args.settings and tuple(args.settings), max_epochs=caps)
     if args.training_resets and mode.episodes > mode.demos:
         parser.error(f"--training-resets: --episodes {mode.episodes} is more than the {mode.demos} demonstrations")
@@ -382,13 +398,13 @@ def main() -> None:
     try:
         results = {}
         for setting in mode.settings:
-            data, expert = harness.record({"env": "pusht", "obs_type": SETTINGS[setting],
+            data, expert = harness.record({"env": "pusht", "obs_type": SETTINGS[setting].obs_type,
                                            "episodes_per_task": mode.demos, "seed": SEED, "noise": mode.noise,
-                                           **RECORDING_ARGS.get(setting, {})},
+                                           **({} if SETTINGS[setting].video else {"video": False})},
                                           recording_dir(work, setting))
             frames = harness.dataset_frames(data)
             spe = harness.steps_per_epoch(data, mode.batch_size)
-            peers = [p for p in (*PEERS[setting], *ABLATIONS) if p in (args.peers or PEERS[setting])]
+            peers = [p for p in (*SETTINGS[setting].peers, *ABLATIONS) if p in (args.peers or SETTINGS[setting].peers)]
             results[setting] = {peer: run_peer(peer, setting, data, work, mode, spe, tuple(args.inference_variants),
                                                   args.train_seed, args.training_resets)
                                 for peer in peers}

@@ -166,8 +166,10 @@ def test_both_camera_settings_give_the_peers_the_same_flags():
     sys.path.insert(0, str(BENCHMARKS))
     import pusht as bench
 
-    assert bench.SETTINGS["image_png"] == bench.SETTINGS["image"] and bench.PEERS["image_png"] == bench.PEERS["image"]
-    for setting in bench.IMAGE_SETTINGS:
+    image, png = bench.SETTINGS["image"], bench.SETTINGS["image_png"]
+    assert (png.obs_type, png.peers, png.video) == (image.obs_type, image.peers, False)
+    assert bench.CAMERA_SETTINGS == ("image", "image_png")
+    for setting in bench.CAMERA_SETTINGS:
         assert "--policy.crop_shape=[84,84]" in bench.peer_args("diffusion", setting, 0)
     assert "--policy.crop_shape=[84,84]" not in bench.peer_args("diffusion", "state", 0)
 
