@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lerobot_quest.data.pusht import TRAIN_SEED_OFFSET
+from lerobot_quest.envs.common import has_camera
 
 import harness
 
@@ -51,17 +52,19 @@ class Setting:
     title: str
     peers: tuple[str, ...]
     paper: float  # VQ-BeT's final coverage on it (paper Table 2, human demonstrations)
-    camera: bool = False
     video: bool = True  # a camera stored as video, as in the Hub's lerobot/pusht (False: lossless PNG rows)
+
+    @property
+    def camera(self) -> bool:
+        return has_camera(self.obs_type)
 
 
 IMAGE_PEERS = ("quest", "quest_vqbet", "vqbet", "diffusion", "act")
 SETTINGS = {
     "state": Setting("environment_state_agent_pos", "State PushT", ("quest", "quest_vqbet", "diffusion", "act"),
                      0.78),
-    "image": Setting("pixels_agent_pos", "Image PushT", IMAGE_PEERS, 0.68, camera=True),
-    "image_png": Setting("pixels_agent_pos", "Image PushT, frames stored as PNG", IMAGE_PEERS, 0.68, camera=True,
-                         video=False),
+    "image": Setting("pixels_agent_pos", "Image PushT", IMAGE_PEERS, 0.68),
+    "image_png": Setting("pixels_agent_pos", "Image PushT, frames stored as PNG", IMAGE_PEERS, 0.68, video=False),
 }
 CAMERA_SETTINGS = tuple(name for name, setting in SETTINGS.items() if setting.camera)
 # LeRobot's peers as they are configured for PushT (the Hub's diffusion_pusht: 2 observations, horizon 16, 8
