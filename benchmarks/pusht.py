@@ -22,7 +22,9 @@ for the budget on 2 cores gets `max_epochs[peer]` (its epochs are printed beside
 
 A kept `--work-dir` reuses finished recordings, runs and evaluations and resumes an interrupted training run from
 its last checkpoint (one every `curve_every` epochs, or `--save-every`), so a run can be split over processes or
-sessions and finished by a last call with every peer. `--train-seed` trains every named peer again from another
+sessions and finished by a last call with every peer. Where the runs are no longer in one work dir, `--combine A.json
+B.json ...` writes the tables from the results files of separate calls, refusing files that did not measure on the
+same demonstrations, budget and evaluation episodes. `--train-seed` trains every named peer again from another
 lerobot-train seed (its runs kept beside the first seed's). Writes
 benchmarks/results/pusht[_<mode>][_<settings>][_seed<N>].{md,json,png} and <name>_curve.png.
 """
@@ -33,7 +35,7 @@ import argparse
 import json
 import shutil
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from lerobot_quest.data.pusht import TRAIN_SEED_OFFSET
@@ -228,6 +230,42 @@ def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: i
     return result
 
 
+# What results files must share to sit in one table (`--combine`): the demonstrations, the budget and the episodes.
+COMPARABLE = ("mode", "seed", "train_seed", "eval_seed", "frames", "video_backend", "demos", "noise",
+              "tokenizer_epochs", "prior_epochs", "batch_size", "episodes", "episode_length", "curve_every")
+
+
+def combine(paths: list[Path]) -> tuple[dict, dict]:
+    """The meta and results of earlier calls as those of one call, each setting's peers side by side; the caps of
+    every call kept, `combined_from` naming the files."""
+    loaded = []
+    for path in paths:
+        try:
+            loaded.append(json.loads(path.read_text()))
+        except (OSError, json.JSONDecodeError) as error:
+            raise SystemExit(f"--combine: cannot read {path} as a pusht.py results file: {error}") from None
+    first = loaded[0]["meta"]
+    merged: dict[str, dict] = {}
+    for path, payload in zip(paths, loaded):
+        differ = [f"{key} {payload['meta'].get(key)!r} (not {first.get(key)!r})" for key in COMPARABLE
+                  if payload["meta"].get(key) != first.get(key)]
+        if differ:
+            raise SystemExit(f"--combine: {path} was measured differently from {paths[0]}: {'; '.join(differ)}")
+        for setting, peers in payload["results"].items():
+            for peer, result in peers.items():
+                if peer in merged.setdefault(setting, {}):
+                    raise SystemExit(f"--combine: {path} has {setting} {peer} again (an earlier file has it)")
+                merged[setting][peer] = result
+    results = {setting: {p: merged[setting][p] for p in (*SETTINGS[setting].peers, *ABLATIONS) if p in merged[setting]}
+               for setting in SETTINGS if setting in merged}
+    caps: dict[str, dict[str, int]] = {}
+    for payload in loaded:
+        for setting, peers in payload["meta"]["max_epochs"].items():
+            caps.setdefault(setting, {}).update(peers)
+    meta = {**first, "settings": list(results), "max_epochs": caps, "combined_from": [str(p) for p in paths]}
+    return meta, results
+
+
 def markdown(meta: dict, mode: Mode, results: dict) -> str:
     lines = ["# PushT, state and image (LeRobot's pusht env)", "", harness.meta_line(meta), "",
              f"Mode `{meta['mode']}`: {mode.demos} scripted-expert demonstrations ({meta['frames']} frames, "
@@ -238,6 +276,9 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
              f"{mode.episodes} seeded episodes of at most {mode.episode_length} steps (seeds {EVAL_SEED}+). "
              "Coverage is gym-pusht's reward, clip(coverage / 0.95, 0, 1): final = at the episode's last step, "
              f"max = its best step (VQ-BeT's metrics). Video decoding: {meta['video_backend']}.", ""]
+    if "combined_from" in meta:
+        lines += ["The peers' numbers come from separate calls on the same demonstrations, budget and evaluation "
+                  f"episodes: {', '.join(f'`{Path(p).name}`' for p in meta['combined_from'])}.", ""]
     for setting, peers in results.items():
         lines += [f"## {SETTINGS[setting].title} (`--env.obs_type={SETTINGS[setting].obs_type}`)", ""]
         rows = [[peer, r["epochs"], r["metrics"]["final_coverage"], r["metrics"].get("final_coverage_sem"),
@@ -355,6 +396,12 @@ def plot(results: dict, path: Path, key: str = "metrics") -> None:
     plt.close(fig)
 
 
+def write(results_dir: Path, name: str, meta: dict, mode: Mode, results: dict) -> None:
+    harness.write_results(results_dir, name, meta, {"results": results}, markdown(meta, mode, results))
+    plot(results, results_dir / f"{name}.png")
+    plot(results, results_dir / f"{name}_curve.png", key="curve")
+
+
 def image_cap(text: str) -> list[tuple[str, int]]:
     """One `--max-image-epochs` item: `N` (LeRobot's image peers) or `PEER=N`, as (peer, epochs) pairs."""
     peer, _, epochs = text.rpartition("=")
@@ -387,10 +434,20 @@ def main() -> None:
     parser.add_argument("--work-dir", type=Path, help="keep datasets, runs and evaluations here (default: temp dir)")
     parser.add_argument("--name", help="results file name (default: pusht[_<mode>][_<settings, if not the mode's>]"
                                        "[_seed<train seed>])")
+    parser.add_argument("--combine", nargs="+", type=Path, metavar="RESULTS_JSON",
+                        help="train nothing: write the tables of these calls' results files side by side (the same "
+                             "mode, demonstrations and evaluation episodes)")
     parser.add_argument("--train-seed", type=int, default=SEED,
                         help="lerobot-train's --seed (weights, batch order); the demonstrations and the evaluation "
                              "episodes stay the same")
     args = parser.parse_args()
+    if args.combine:
+        if not args.name:
+            parser.error("--combine needs --name (the files it reads keep theirs)")
+        meta, results = combine(args.combine)
+        mode = Mode(**{f.name: meta[f.name] for f in fields(Mode) if f.name in meta})
+        write(args.results_dir, args.name, meta, mode, results)
+        return
     caps = {s: image_caps(args.max_image_epochs) for s in CAMERA_SETTINGS} if args.max_image_epochs else None
     mode = harness.resolve_mode(args, MODES, settings=args.settings and tuple(args.settings), max_epochs=caps)
     if args.training_resets and mode.episodes > mode.demos:
@@ -413,9 +470,7 @@ def main() -> None:
                                 for peer in peers}
         meta = harness.machine_info(mode=args.mode, seed=SEED, train_seed=args.train_seed, eval_seed=EVAL_SEED,
                                     frames=frames, expert=expert, video_backend=harness.video_backend(), **vars(mode))
-        harness.write_results(args.results_dir, name, meta, {"results": results}, markdown(meta, mode, results))
-        plot(results, args.results_dir / f"{name}.png")
-        plot(results, args.results_dir / f"{name}_curve.png", key="curve")
+        write(args.results_dir, name, meta, mode, results)
     finally:
         if args.work_dir is None:
             shutil.rmtree(work, ignore_errors=True)

@@ -162,6 +162,31 @@ def test_image_targets_hold_our_checkpoint_at_a_capped_peers_epochs_against_it()
     assert rows["image_png: quest final coverage >= diffusion's at 10 epochs"] == ("0.100 vs 0.050", "yes")
 
 
+def test_combined_calls_sit_in_one_table_only_when_they_measured_alike(tmp_path):
+    """`--combine`: peers of separate calls side by side; a call on other demonstrations, or a peer twice, refused."""
+    sys.path.insert(0, str(BENCHMARKS))
+    import pusht as bench
+
+    meta = {key: 0 for key in bench.COMPARABLE} | {"max_epochs": {}}
+
+    def call(name, meta, peers, caps=None):
+        path = tmp_path / f"{name}.json"
+        result = {"epochs": 10, "metrics": {"final_coverage": 0.1, "pc_success": 0.0}, "curve": {}}
+        path.write_text(json.dumps({"meta": meta | {"max_epochs": caps or {}},
+                                    "results": {"image": {peer: result for peer in peers}}}))
+        return path
+
+    quest, lerobot = call("quest", meta, ["quest"]), call("lerobot", meta, ["act", "diffusion"], {"image": {"act": 10}})
+    combined, results = bench.combine([lerobot, quest])
+    assert list(results["image"]) == ["quest", "diffusion", "act"]  # the setting's order, not the files'
+    assert combined["max_epochs"] == {"image": {"act": 10}} and combined["combined_from"] == [str(lerobot), str(quest)]
+    other = call("other", meta | {"frames": 7}, ["vqbet"])
+    with pytest.raises(SystemExit, match="other.json was measured differently .*: frames 7 \\(not 0\\)"):
+        bench.combine([quest, other])
+    with pytest.raises(SystemExit, match="has image quest again"):
+        bench.combine([quest, quest])
+
+
 def test_both_camera_settings_give_the_peers_the_same_flags():
     sys.path.insert(0, str(BENCHMARKS))
     import pusht as bench
