@@ -285,12 +285,18 @@ def checkpoints(output_dir: Path) -> dict[int, Path]:
             if d.name.isdigit()}
 
 
-def curve_checkpoints(output_dir: Path, curve_steps: int) -> dict[int, Path]:
+def curve_checkpoints(output_dir: Path, curve_steps: int, total: int | None = None) -> dict[int, Path]:
     """The checkpoints a success curve evaluates, by step: every `curve_steps`-th (0: none) and the last. A run saved
     more often (a benchmark's `--save-every`, so that a slow run stopped mid-way loses less) keeps the others only to
-    resume from."""
+    resume from. With the run's `total` steps, a run under way (or cut short) gives the checkpoints saved so far: up
+    to the one lerobot-train's `last` names (a later one may be half-written), the last only once it is `total`'s."""
     saved = checkpoints(output_dir)
-    return {step: path for step, path in saved.items() if step == max(saved) or curve_steps and step % curve_steps == 0}
+    final = max(saved)
+    if total is not None:
+        final = total
+        done = int((output_dir / "checkpoints" / "last").resolve().name)
+        saved = {step: path for step, path in saved.items() if step <= done}
+    return {step: path for step, path in saved.items() if step == final or curve_steps and step % curve_steps == 0}
 
 
 def dataset_frames(root: Path) -> int:

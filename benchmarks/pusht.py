@@ -22,10 +22,11 @@ for the budget on 2 cores gets `max_epochs[peer]` (its epochs are printed beside
 
 A kept `--work-dir` reuses finished recordings, runs and evaluations and resumes an interrupted training run from
 its last checkpoint (one every `curve_every` epochs, or `--save-every`), so a run can be split over processes or
-sessions and finished by a last call with every peer. Where the runs are no longer in one work dir, `--combine A.json
-B.json ...` writes the tables from the results files of separate calls, refusing files that did not measure on the
-same demonstrations, budget and evaluation episodes. `--train-seed` trains every named peer again from another
-lerobot-train seed (its runs kept beside the first seed's). Writes
+sessions and finished by a last call with every peer; `--evaluate-saved` evaluates, beside a training under way in
+another process, the curve checkpoints it has saved so far (the training call then reuses them). Where the runs are
+no longer in one work dir, `--combine A.json B.json ...` writes the tables from the results files of separate calls,
+refusing files that did not measure on the same demonstrations, budget and evaluation episodes. `--train-seed`
+trains every named peer again from another lerobot-train seed (its runs kept beside the first seed's). Writes
 benchmarks/results/pusht[_<mode>][_<settings>][_seed<N>].{md,json,png} and <name>_curve.png.
 """
 
@@ -196,34 +197,60 @@ def results_name(mode: str, settings: tuple[str, ...], train_seed: int) -> str:
     return ("pusht" if mode == "quick" else f"pusht_{mode}") + suffix + seed_suffix(train_seed)
 
 
+@dataclass(frozen=True)
+class Budget:
+    epochs: int  # the mode's, or the peer's cap
+    tokenizer_steps: int  # a two-stage peer's first stage (0: one stage)
+    total: int  # steps
+
+
+def budget(peer: str, setting: str, mode: Mode, spe: int) -> Budget:
+    epochs = mode.tokenizer_epochs + mode.prior_epochs
+    capped = min(epochs, mode.max_epochs.get(setting, {}).get(peer, epochs))
+    two_stage = harness.base_peer(peer) in ("quest", "quest_vqbet", "vqbet")
+    tokenizer_epochs = mode.tokenizer_epochs * capped / epochs if two_stage else 0  # keeps the stages' ratio
+    return Budget(capped, round(tokenizer_epochs * spe), capped * spe)
+
+
+def evaluate_curve(peer: str, setting: str, out: Path, mode: Mode, spe: int, steps: Budget) -> dict[float, dict]:
+    """The run's curve checkpoints saved so far, past a two-stage peer's tokenizer stage (no policy to run yet),
+    evaluated: by epochs, the last one last."""
+    curve = {}
+    for step, checkpoint in harness.curve_checkpoints(out, mode.curve_every * spe, steps.total).items():
+        if step > steps.tokenizer_steps or step == steps.total:
+            epoch = round(step / spe, 2)
+            curve[epoch] = evaluate(checkpoint, setting, mode)
+            print(f"    {setting} {peer} after {epoch} epochs: {curve[epoch]}", flush=True)
+    return curve
+
+
+def evaluate_saved(peer: str, setting: str, work: Path, mode: Mode, train_seed: int) -> None:
+    """`--evaluate-saved`: a run under way in another process (or cut at a session's end) evaluated at the curve
+    checkpoints it has saved, into the caches the training call reuses."""
+    out = run_dir(work, setting, peer, train_seed)
+    spe = harness.steps_per_epoch(recording_dir(work, setting), mode.batch_size)
+    if not (out / "checkpoints" / "last").is_dir() or not evaluate_curve(peer, setting, out, mode, spe,
+                                                                         budget(peer, setting, mode, spe)):
+        print(f"... {setting} {peer}: no curve checkpoint saved yet in {out}", flush=True)
+
+
 def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: int,
              inference_variants: tuple[str, ...] = (), train_seed: int = SEED, training_resets: bool = False) -> dict:
-    two_stage = harness.base_peer(peer) in ("quest", "quest_vqbet", "vqbet")
-    budget = mode.tokenizer_epochs + mode.prior_epochs
-    epochs = min(budget, mode.max_epochs.get(setting, {}).get(peer, budget))
-    tokenizer_epochs = mode.tokenizer_epochs * epochs / budget if two_stage else 0  # keeps the stages' ratio
-    tokenizer_steps = round(tokenizer_epochs * spe)
-    total = epochs * spe
-    print(f"... {setting} {peer}: {epochs} epochs, {total} steps", flush=True)
+    steps = budget(peer, setting, mode, spe)
+    print(f"... {setting} {peer}: {steps.epochs} epochs, {steps.total} steps", flush=True)
     out = run_dir(work, setting, peer, train_seed)
-    trained = harness.train(peer_args(peer, setting, tokenizer_steps), data, out, total, mode.batch_size, train_seed,
-                            save_freq=(mode.save_every or mode.curve_every) * spe or None, num_workers=mode.num_workers)
-    curve, last = {}, {}
-    checkpoints = harness.curve_checkpoints(out, mode.curve_every * spe)
-    last_checkpoint = checkpoints[max(checkpoints)]
-    for step, checkpoint in checkpoints.items():
-        epoch = round(step / spe, 2)
-        if step > tokenizer_steps or step == total:
-            last = evaluate(checkpoint, setting, mode)
-            curve[epoch] = last
-            print(f"    {setting} {peer} after {epoch} epochs: {last}", flush=True)
+    trained = harness.train(peer_args(peer, setting, steps.tokenizer_steps), data, out, steps.total, mode.batch_size,
+                            train_seed, save_freq=(mode.save_every or mode.curve_every) * spe or None,
+                            num_workers=mode.num_workers)
+    curve = evaluate_curve(peer, setting, out, mode, spe, steps)
+    last, last_checkpoint = curve[max(curve)], trained.checkpoint
     inference = {}
     for variant in inference_variants:
         base, overrides = INFERENCE_VARIANTS[variant]
         if harness.base_peer(peer) == base:
             inference[variant] = evaluate(last_checkpoint, setting, mode, overrides)
             print(f"    {setting} {peer}, {variant}: {inference[variant]}", flush=True)
-    result = {"epochs": epochs, "train": vars(trained), "metrics": last, "curve": curve, "inference": inference}
+    result = {"epochs": steps.epochs, "train": vars(trained), "metrics": last, "curve": curve, "inference": inference}
     if training_resets:  # the same policy from the demonstrations' own first reset states: fit vs generalisation
         result["training_resets"] = evaluate(last_checkpoint, setting, mode, seed=TRAIN_SEED_OFFSET + SEED)
         print(f"    {setting} {peer} from the demonstrations' resets: {result['training_resets']}", flush=True)
@@ -396,6 +423,11 @@ def plot(results: dict, path: Path, key: str = "metrics") -> None:
     plt.close(fig)
 
 
+def chosen_peers(setting: str, named: list[str] | None) -> list[str]:
+    """The `--peers` a setting runs, in its table's order (default: all of its own)."""
+    return [p for p in (*SETTINGS[setting].peers, *ABLATIONS) if p in (named or SETTINGS[setting].peers)]
+
+
 def write(results_dir: Path, name: str, meta: dict, mode: Mode, results: dict) -> None:
     harness.write_results(results_dir, name, meta, {"results": results}, markdown(meta, mode, results))
     plot(results, results_dir / f"{name}.png")
@@ -437,6 +469,9 @@ def main() -> None:
     parser.add_argument("--combine", nargs="+", type=Path, metavar="RESULTS_JSON",
                         help="train nothing: write the tables of these calls' results files side by side (the same "
                              "mode, demonstrations and evaluation episodes)")
+    parser.add_argument("--evaluate-saved", action="store_true",
+                        help="train nothing: evaluate the curve checkpoints the named peers' runs in --work-dir have "
+                             "saved so far (a run under way in another process, or cut short), cached for its call")
     parser.add_argument("--train-seed", type=int, default=SEED,
                         help="lerobot-train's --seed (weights, batch order); the demonstrations and the evaluation "
                              "episodes stay the same")
@@ -452,6 +487,13 @@ def main() -> None:
     mode = harness.resolve_mode(args, MODES, settings=args.settings and tuple(args.settings), max_epochs=caps)
     if args.training_resets and mode.episodes > mode.demos:
         parser.error(f"--training-resets: --episodes {mode.episodes} is more than the {mode.demos} demonstrations")
+    if args.evaluate_saved:
+        if args.work_dir is None:
+            parser.error("--evaluate-saved needs the --work-dir the runs train in")
+        for setting in mode.settings:
+            for peer in chosen_peers(setting, args.peers):
+                evaluate_saved(peer, setting, args.work_dir, mode, args.train_seed)
+        return
     name = args.name or results_name(args.mode, mode.settings, args.train_seed)
     work = args.work_dir or Path(tempfile.mkdtemp(prefix="bench_pusht_"))
     work.mkdir(parents=True, exist_ok=True)
@@ -464,7 +506,7 @@ def main() -> None:
                                           recording_dir(work, setting))
             frames = harness.dataset_frames(data)
             spe = harness.steps_per_epoch(data, mode.batch_size)
-            peers = [p for p in (*SETTINGS[setting].peers, *ABLATIONS) if p in (args.peers or SETTINGS[setting].peers)]
+            peers = chosen_peers(setting, args.peers)
             results[setting] = {peer: run_peer(peer, setting, data, work, mode, spe, tuple(args.inference_variants),
                                                   args.train_seed, args.training_resets)
                                 for peer in peers}

@@ -361,3 +361,19 @@ def test_a_run_saved_more_often_than_its_curve_is_evaluated_only_on_the_curve(tm
     assert sorted(harness.curve_checkpoints(tmp_path, 194)) == [194, 388, 400]
     assert sorted(harness.curve_checkpoints(tmp_path, 0)) == [400]
     assert harness.curve_checkpoints(tmp_path, 194)[194] == tmp_path / "checkpoints" / "000194" / "pretrained_model"
+
+
+def test_a_run_under_way_is_evaluated_at_the_curve_checkpoints_it_has_finished_saving(tmp_path):
+    """`pusht.py --evaluate-saved` beside a training: not the newest save-every checkpoint as if it were the last, and
+    not one lerobot-train is still writing (it moves `last` to a checkpoint once the checkpoint is whole)."""
+    sys.path.insert(0, str(BENCHMARKS))
+    import harness
+
+    for step in (97, 194, 291, 388, 485):
+        (tmp_path / "checkpoints" / f"{step:06d}" / "pretrained_model").mkdir(parents=True)
+    (tmp_path / "checkpoints" / "last").symlink_to("000291")  # 388 and 485 are being written
+    assert sorted(harness.curve_checkpoints(tmp_path, 194, total=1940)) == [194]
+    (tmp_path / "checkpoints" / "last").unlink()
+    (tmp_path / "checkpoints" / "last").symlink_to("000485")
+    assert sorted(harness.curve_checkpoints(tmp_path, 194, total=1940)) == [194, 388]
+    assert sorted(harness.curve_checkpoints(tmp_path, 194, total=485)) == [194, 388, 485]  # finished
