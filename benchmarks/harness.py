@@ -285,6 +285,12 @@ def checkpoints(output_dir: Path) -> dict[int, Path]:
             if d.name.isdigit()}
 
 
+def save_freq(save_every: int, curve_every: int, steps_per_epoch: int) -> int | None:
+    """lerobot-train's `--save_freq` for a benchmark mode's epochs: every `save_every` (0: every `curve_every`; both
+    0: None, the last step only)."""
+    return (save_every or curve_every) * steps_per_epoch or None
+
+
 def curve_checkpoints(output_dir: Path, curve_steps: int, total: int | None = None) -> dict[int, Path]:
     """The checkpoints a success curve evaluates, by step: every `curve_steps`-th (0: none) and the last. A run saved
     more often (a benchmark's `--save-every`, so that a slow run stopped mid-way loses less) keeps the others only to

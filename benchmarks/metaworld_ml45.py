@@ -484,7 +484,7 @@ def pretrain(peer: str, mode: Mode, data: Path, work: Path, spe: int) -> dict:
     policy_args = harness.peer_args(peer, mode.tokenizer_epochs * spe, mode.quest_preset, mode.diffusion_args)
     out = work / f"{peer}_multitask"
     trained = harness.train(policy_args, data, out, total, mode.batch_size, SEED,
-                            save_freq=(mode.save_every or mode.curve_every) * spe or None)
+                            save_freq=harness.save_freq(mode.save_every, mode.curve_every, spe))
     curve, multitask = {}, {}
     for step, checkpoint in harness.curve_checkpoints(out, mode.curve_every * spe).items():
         epoch = round(step / spe, 2)

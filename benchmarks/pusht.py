@@ -240,7 +240,7 @@ def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: i
     print(f"... {setting} {peer}: {steps.epochs} epochs, {steps.total} steps", flush=True)
     out = run_dir(work, setting, peer, train_seed)
     trained = harness.train(peer_args(peer, setting, steps.tokenizer_steps), data, out, steps.total, mode.batch_size,
-                            train_seed, save_freq=(mode.save_every or mode.curve_every) * spe or None,
+                            train_seed, save_freq=harness.save_freq(mode.save_every, mode.curve_every, spe),
                             num_workers=mode.num_workers)
     curve = evaluate_curve(peer, setting, out, mode, spe, steps)
     last, last_checkpoint = curve[max(curve)], trained.checkpoint
