@@ -348,6 +348,13 @@ def test_pusht_benchmark_smoke(tmp_path):
                     "--episodes", "1", "--results-dir", str(tmp_path)], check=True, capture_output=True, timeout=300)
     codec = json.loads((tmp_path / "pusht_codec.json").read_text())
     assert len(codec["codec_tv"]) == 1 and 0 <= codec["codec_tv"][0] <= 1 and codec["pixel_mean"][0] < 10
+    # The fit check reads the same run, and records its new demonstrations into the work dir once.
+    subprocess.run([sys.executable, str(BENCHMARKS / "pusht_fit.py"), "--work-dir", str(tmp_path / "work"),
+                    "--episodes", "1", "--results-dir", str(tmp_path)], check=True, capture_output=True, timeout=600)
+    fit = json.loads((tmp_path / "pusht_fit_image_quest.json").read_text())
+    assert set(fit["results"]) == {"2.0 training demonstrations", "2.0 new demonstrations"}
+    assert fit["results"]["2.0 new demonstrations"]["prior_ce"][0] > 0
+    assert (tmp_path / "work" / "pusht_image_new.recorded.json").is_file()
 
 
 def test_a_run_saved_more_often_than_its_curve_is_evaluated_only_on_the_curve(tmp_path):
