@@ -6,10 +6,10 @@ the same epochs (BENCHMARKS.md, image PushT). Had it learned its training frames
 demonstrations it has never seen would lie far above those on its own; if they are as low, what fails is closed loop
 (errors that compound from states the demonstrations never reach), not what it predicts from a demonstration's
 frames. For checkpoints (`--epochs`; the last by default) of `benchmarks/pusht.py --settings SETTING --peers PEER
---work-dir W`: the policy's own losses in eval mode (no augmentation, no dropout; the same preprocessing as lerobot-
-train) on every frame of its first `--episodes` training demonstrations and of `--episodes` new ones (reset seeds
-after the training ones' in the generator's range, recorded into W once with the training recording's settings), per
-episode, and the gap between the two. Writes benchmarks/results/<name>.{md,json}.
+--work-dir W`: the policy's own losses in eval mode (no augmentation, no dropout; the same preprocessing as
+lerobot-train) on every frame of its first `--episodes` training demonstrations and of `--episodes` new ones (reset
+seeds after the training ones' in the generator's range, recorded into W once with the training recording's
+settings), per episode, and the gap between the two. Writes benchmarks/results/<name>.{md,json}.
 
     .venv/bin/python benchmarks/pusht_fit.py --work-dir W --setting image --epochs 10 20 35
 """
