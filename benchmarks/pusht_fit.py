@@ -104,7 +104,8 @@ def main() -> None:
             results[f"{epochs} {name}"] = {k: harness.mean_sem(v) for k, v in per_episode[f"{epochs} {name}"].items()}
             print(f"... after {epochs} epochs, {name}: {results[f'{epochs} {name}']}", flush=True)
         own, other = results[f"{epochs} training demonstrations"], results[f"{epochs} new demonstrations"]
-        rows += [[epochs, key, *own[key], *other[key], other[key][0] - own[key][0]] for key in own]
+        rows += [[epochs, key, *(None if v is None else f"{v:.4f}"  # a single episode has no standard error
+                                 for v in (*own[key], *other[key], other[key][0] - own[key][0]))] for key in own]
     meta = harness.machine_info(run=str(run), setting=args.setting, peer=args.peer, steps=steps,
                                 episodes=args.episodes, heldout_seed=HELDOUT_SEED,
                                 video_backend=harness.video_backend())
