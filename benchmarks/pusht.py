@@ -228,10 +228,12 @@ def evaluate_saved(peer: str, setting: str, work: Path, mode: Mode, train_seed: 
     """`--evaluate-saved`: a run under way in another process (or cut at a session's end) evaluated at the curve
     checkpoints it has saved, into the caches the training call reuses."""
     out = run_dir(work, setting, peer, train_seed)
+    if not (out / "checkpoints" / "last").is_dir():
+        print(f"... {setting} {peer}: no checkpoint saved yet in {out}", flush=True)
+        return
     spe = harness.steps_per_epoch(recording_dir(work, setting), mode.batch_size)
-    if not (out / "checkpoints" / "last").is_dir() or not evaluate_curve(peer, setting, out, mode, spe,
-                                                                         budget(peer, setting, mode, spe)):
-        print(f"... {setting} {peer}: no curve checkpoint saved yet in {out}", flush=True)
+    if not evaluate_curve(peer, setting, out, mode, spe, budget(peer, setting, mode, spe)):
+        print(f"... {setting} {peer}: no curve checkpoint past the tokenizer stage saved yet in {out}", flush=True)
 
 
 def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: int,
