@@ -297,9 +297,8 @@ def curve_checkpoints(output_dir: Path, curve_steps: int, total: int | None = No
     resume from. With the run's `total` steps, a run under way (or cut short) gives the checkpoints saved so far: up
     to the one lerobot-train's `last` names (a later one may be half-written), the last only once it is `total`'s."""
     saved = checkpoints(output_dir)
-    final = max(saved)
+    final = max(saved) if total is None else total
     if total is not None:
-        final = total
         done = int((output_dir / "checkpoints" / "last").resolve().name)
         saved = {step: path for step, path in saved.items() if step <= done}
     return {step: path for step, path in saved.items() if step == final or curve_steps and step % curve_steps == 0}

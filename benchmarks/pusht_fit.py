@@ -24,7 +24,7 @@ from pathlib import Path
 import torch
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.datasets.factory import resolve_delta_timestamps
-from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 from torch.utils.data import DataLoader, Subset
 
@@ -90,7 +90,7 @@ def main() -> None:
                             args.work_dir / f"{trained_on.name}_new")
     datasets = {}
     for name, root in (("training demonstrations", trained_on), ("new demonstrations", new)):
-        meta = LeRobotDataset(f"local/{root.name}", root=root).meta
+        meta = LeRobotDatasetMetadata(f"local/{root.name}", root=root)
         datasets[name] = LeRobotDataset(f"local/{root.name}", root=root,
                                         delta_timestamps=resolve_delta_timestamps(config, meta))
     results, per_episode, rows = {}, {}, []
