@@ -97,8 +97,11 @@ def peer_args(name: str, tokenizer_steps: int, quest_preset: str = "quest_cpu.ya
     raise ValueError(f"unknown peer {name!r}")
 
 
+NUMBER_TYPES = {"int": int, "float": float}  # the Mode fields (annotations as strings) a flag can override
+
+
 def mode_parser(doc: str, modes: dict) -> argparse.ArgumentParser:
-    """`--quick` (default) / `--<other mode>`, `--results-dir`, and `--<field>` for every int field of the modes."""
+    """`--quick` (default) / `--<other mode>`, `--results-dir`, and `--<field>` for every number field of the modes."""
     parser = argparse.ArgumentParser(description=doc.split("\n\n")[0])
     choice = parser.add_mutually_exclusive_group()
     for name in modes:
@@ -106,18 +109,18 @@ def mode_parser(doc: str, modes: dict) -> argparse.ArgumentParser:
                             help="the default" if name == "quick" else None)
     parser.set_defaults(mode="quick")
     for f in dataclasses.fields(next(iter(modes.values()))):
-        if f.type == "int":
-            parser.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=int,
+        if f.type in NUMBER_TYPES:
+            parser.add_argument(f"--{f.name.replace('_', '-')}", dest=f.name, type=NUMBER_TYPES[f.type],
                                 help="overrides the mode's value")
     parser.add_argument("--results-dir", type=Path, default=RESULTS_DIR, help="where to write the results")
     return parser
 
 
 def resolve_mode(args: argparse.Namespace, modes: dict, **overrides):
-    """The chosen mode with the int flags (and `overrides`, where not None) that were given."""
+    """The chosen mode with the number flags (and `overrides`, where not None) that were given."""
     mode = modes[args.mode]
     given = {f.name: getattr(args, f.name) for f in dataclasses.fields(mode)
-             if f.type == "int" and getattr(args, f.name) is not None}
+             if f.type in NUMBER_TYPES and getattr(args, f.name) is not None}
     return dataclasses.replace(mode, **given, **{k: v for k, v in overrides.items() if v is not None})
 
 

@@ -132,6 +132,18 @@ def test_image_epoch_caps_name_a_peer_or_lerobots_image_peers():
             bench.image_cap(bad)
 
 
+def test_a_modes_number_fields_are_flags_of_their_own_type():
+    sys.path.insert(0, str(BENCHMARKS))
+    import harness
+    import pusht as bench
+
+    parser = harness.mode_parser(bench.__doc__, bench.MODES)
+    mode = harness.resolve_mode(parser.parse_args(["--medium", "--noise", "0.2", "--demos", "50"]), bench.MODES)
+    assert (mode.noise, mode.demos, mode.prior_epochs) == (0.2, 50, bench.MODES["medium"].prior_epochs)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--demos", "0.5"])
+
+
 def test_a_call_for_other_settings_than_the_modes_does_not_overwrite_its_results():
     sys.path.insert(0, str(BENCHMARKS))
     import pusht as bench
