@@ -221,7 +221,9 @@ def input_digests(policy_args: list[str]) -> dict[str, str]:
 
 def record(settings: dict, root: Path) -> tuple[Path, str | None]:
     """Scripted demonstrations (`lerobot-quest-generate` with `settings`, GenerateConfig's fields) at `root`, and
-    what the expert achieved where it reports it (PushT); the same recording in a kept `--work-dir` is reused."""
+    what the expert achieved where it reports it (PushT); the same recording in a kept `--work-dir` is reused.
+    A kept recording of other settings is refused, not recorded over: the runs beside it were trained on it, and
+    a later call would reuse them as if trained on the new one."""
     from lerobot_quest.data.generate import GenerateConfig, generate
     from lerobot_quest.data.pusht import ExpertReport
 
@@ -229,8 +231,13 @@ def record(settings: dict, root: Path) -> tuple[Path, str | None]:
     with claimed(root):
         if root.is_dir() and marker.is_file():
             saved = json.loads(marker.read_text())
-            if saved.get("settings") == settings:
+            if saved["settings"] == settings:
                 return root, saved.get("expert")
+            differ = ", ".join(f"{key}={saved['settings'].get(key)!r} (asked: {settings.get(key)!r})"
+                               for key in sorted(settings.keys() | saved["settings"].keys())
+                               if saved["settings"].get(key) != settings.get(key))
+            raise SystemExit(f"{root} was recorded with {differ}, and what {root.parent} keeps was made from it: "
+                             f"give another --work-dir (or remove {root} to record again)")
         report, start = ExpertReport(), time.perf_counter()
         generate(GenerateConfig(**settings, root=root, repo_id=f"local/{root.name}", overwrite=True), report)
         expert = f"{report}, recorded in {(time.perf_counter() - start) / 60:.1f} min" if report.attempts else None

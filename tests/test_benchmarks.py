@@ -144,6 +144,22 @@ def test_a_modes_number_fields_are_flags_of_their_own_type():
         parser.parse_args(["--demos", "0.5"])
 
 
+def test_a_kept_recording_of_other_settings_is_refused_not_recorded_over(tmp_path):
+    """The runs beside a recording were trained on it: recording over it would have a later call reuse them as if
+    trained on the new demonstrations."""
+    sys.path.insert(0, str(BENCHMARKS))
+    import harness
+
+    root, kept = tmp_path / "pusht_image", {"env": "pusht", "episodes_per_task": 100, "noise": 0.05}
+    root.mkdir()
+    marker = tmp_path / "pusht_image.recorded.json"
+    marker.write_text(json.dumps({"settings": kept, "expert": "100/100"}))
+    assert harness.record(kept, root) == (root, "100/100")
+    with pytest.raises(SystemExit, match=r"noise=0.05 \(asked: 0.2\).*another --work-dir"):
+        harness.record({**kept, "noise": 0.2}, root)
+    assert json.loads(marker.read_text())["settings"] == kept and root.is_dir()
+
+
 def test_a_call_for_other_settings_than_the_modes_does_not_overwrite_its_results():
     sys.path.insert(0, str(BENCHMARKS))
     import pusht as bench
