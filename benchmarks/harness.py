@@ -231,11 +231,11 @@ def record(settings: dict, root: Path) -> tuple[Path, str | None]:
     with claimed(root):
         if root.is_dir() and marker.is_file():
             saved = json.loads(marker.read_text())
-            if saved["settings"] == settings:
+            kept = saved["settings"]
+            if kept == settings:
                 return root, saved.get("expert")
-            differ = ", ".join(f"{key}={saved['settings'].get(key)!r} (asked: {settings.get(key)!r})"
-                               for key in sorted(settings.keys() | saved["settings"].keys())
-                               if saved["settings"].get(key) != settings.get(key))
+            differ = ", ".join(f"{key}={kept.get(key)!r} (asked: {settings.get(key)!r})"
+                               for key in sorted(settings.keys() | kept.keys()) if kept.get(key) != settings.get(key))
             raise SystemExit(f"{root} was recorded with {differ}, and what {root.parent} keeps was made from it: "
                              f"give another --work-dir (or remove {root} to record again)")
         report, start = ExpertReport(), time.perf_counter()
