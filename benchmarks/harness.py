@@ -314,8 +314,13 @@ def curve_checkpoints(output_dir: Path, curve_steps: int, total: int | None = No
     return {step: path for step, path in saved.items() if step == final or curve_steps and step % curve_steps == 0}
 
 
+def dataset_info(root: Path) -> dict:
+    """A LeRobotDataset's `meta/info.json` (its frame and episode counts), without loading the dataset."""
+    return json.loads((root / "meta" / "info.json").read_text())
+
+
 def dataset_frames(root: Path) -> int:
-    return json.loads((root / "meta" / "info.json").read_text())["total_frames"]
+    return dataset_info(root)["total_frames"]
 
 
 def steps_per_epoch(root: Path, batch_size: int) -> int:

@@ -79,7 +79,7 @@ def main() -> None:
     steps = [round(e * spe) for e in args.epochs] if args.epochs else [max(saved)]
     if missing := [s for s in steps if s not in saved]:
         parser.error(f"--epochs: no checkpoint at step(s) {missing} ({spe} steps an epoch); saved: {sorted(saved)}")
-    if args.episodes > (kept := json.loads((trained_on / "meta" / "info.json").read_text())["total_episodes"]):
+    if args.episodes > (kept := harness.dataset_info(trained_on)["total_episodes"]):
         parser.error(f"--episodes {args.episodes}: the run trained on {kept} demonstrations")
     config = PreTrainedConfig.from_pretrained(saved[steps[0]])
     if config.type not in ("quest", "quest_vqbet"):
