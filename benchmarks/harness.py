@@ -147,13 +147,27 @@ def die_with_parent() -> None:
         raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
 
 
+def set_aside(output_dir: Path, *files: Path) -> None:
+    """Move a run and its records into `<name>.replaced/`, in place of the one kept there."""
+    aside = output_dir.parent / f"{output_dir.name}.replaced"
+    if aside.exists():
+        shutil.rmtree(aside)
+    aside.mkdir()
+    for path in (output_dir, *files):
+        if path.exists():
+            path.rename(aside / path.name)
+    print(f"    the run of another command in {output_dir} is kept in {aside}", flush=True)
+
+
 def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, batch_size: int, seed: int,
           log_freq: int = 50, save_freq: int | None = None, num_workers: int = 0) -> TrainResult:
     """One `lerobot-train` run (checkpoints every `save_freq` steps, default: the last only); its full log is
     kept beside `output_dir` as `<name>.train.log`. In a kept `--work-dir`, a finished run of the same command
     is reused, and an interrupted one (a benchmark longer than a session) resumes from its last checkpoint with
     `lerobot-train --resume=true`, whose data order and RNG state make it the run an uninterrupted one would
-    have been; a run of another command is removed and started again."""
+    have been. A run of another command (an edited preset, another budget under the same name) is started
+    again, and the finished or interrupted one it replaces is moved to `<name>.replaced/` (the previous one there
+    removed) rather than deleted: hours of training are not lost to a changed flag."""
     checkpoint = output_dir / "checkpoints" / "last" / "pretrained_model"
     log_path = output_dir.parent / f"{output_dir.name}.train.log"
     record = output_dir.parent / f"{output_dir.name}.result.json"
@@ -180,7 +194,9 @@ def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, b
             run, mode = [str(BIN / "lerobot-train"), "--resume=true", f"--config_path={train_config}",
                          f"--output_dir={output_dir}"], "a"
         else:
-            if output_dir.exists():  # another command's run, or one stopped before its first checkpoint
+            if (output_dir / "checkpoints").is_dir():  # another command's run
+                set_aside(output_dir, record, under_way, log_path)
+            elif output_dir.exists():  # stopped before its first checkpoint
                 shutil.rmtree(output_dir)
             progress, run, mode = {"command": cmd, "inputs": inputs, "wall_s": 0.0, "resumed_from": []}, cmd, "w"
         before, start = progress["wall_s"], time.perf_counter()

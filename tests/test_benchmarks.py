@@ -266,7 +266,7 @@ def test_a_second_process_waits_for_a_claimed_result_then_reuses_it(tmp_path):
 def test_an_interrupted_run_resumes_from_its_last_checkpoint(metaworld_dataset, tmp_path, capsys):
     """A benchmark killed mid-run (a session's end) continues its lerobot-train run from the last checkpoint on
     the next call with the same command, to the weights and optimizer state of a run never interrupted; a
-    finished run is reused until the preset it includes changes."""
+    finished run is reused until the preset it includes changes, and then kept aside, not deleted."""
     sys.path.insert(0, str(BENCHMARKS))
     import harness
 
@@ -305,6 +305,10 @@ def test_an_interrupted_run_resumes_from_its_last_checkpoint(metaworld_dataset, 
     preset.write_text("type: quest\ntokenizer_steps: 20\n")
     assert harness.train(output_dir=interrupted, **args).resumed_from == ()
     assert "reusing" not in capsys.readouterr().out
+    replaced = tmp_path / "interrupted.replaced"  # the run it replaced is kept, not deleted
+    assert json.loads((replaced / "interrupted.result.json").read_text())["resumed_from"] == list(resumed.resumed_from)
+    assert_same_training_state(replaced / "interrupted" / "checkpoints" / "000040",
+                               tmp_path / "uninterrupted" / "checkpoints" / "000040", "the replaced run")
     assert json.loads((tmp_path / "interrupted.result.json").read_text())["inputs"] == harness.input_digests(
         args["policy_args"])
 
