@@ -36,10 +36,10 @@ import argparse
 import json
 import shutil
 import tempfile
-from dataclasses import dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 
-from lerobot_quest.data.pusht import TRAIN_SEED_OFFSET
+from lerobot_quest.data.pusht import PERTURBATION_LABELS, TRAIN_SEED_OFFSET
 from lerobot_quest.envs.common import has_camera
 
 import harness
@@ -116,6 +116,9 @@ class Mode:
     # lerobot-train's data loader workers: LeRobot's per-sample queries of the action window cost more than a
     # CPU-sized update, and one worker overlaps them with it.
     num_workers: int = 0
+    # What a perturbation step records as its action (lerobot-quest-generate --perturbation_labels): the push it
+    # executed, or the expert's action in that state (DART-style recovery without random labels).
+    perturbation_labels: str = "executed"
 
 
 MODES = {
@@ -261,7 +264,14 @@ def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: i
 
 # What results files must share to sit in one table (`--combine`): the demonstrations, the budget and the episodes.
 COMPARABLE = ("mode", "seed", "train_seed", "eval_seed", "frames", "video_backend", "demos", "noise",
-              "tokenizer_epochs", "prior_epochs", "batch_size", "episodes", "episode_length", "curve_every")
+              "perturbation_labels", "tokenizer_epochs", "prior_epochs", "batch_size", "episodes", "episode_length",
+              "curve_every")
+MODE_DEFAULTS = {f.name: f.default for f in fields(Mode) if f.default is not MISSING}  # what older files left out
+
+
+def value(meta: dict, key: str):
+    """A results file's `key`, or the mode's default where the file is older than the field."""
+    return meta.get(key, MODE_DEFAULTS.get(key))
 
 
 def combine(paths: list[Path]) -> tuple[dict, dict]:
@@ -276,8 +286,8 @@ def combine(paths: list[Path]) -> tuple[dict, dict]:
     first = loaded[0]["meta"]
     merged: dict[str, dict] = {}
     for path, payload in zip(paths, loaded):
-        differ = [f"{key} {payload['meta'].get(key)!r} (not {first.get(key)!r})" for key in COMPARABLE
-                  if payload["meta"].get(key) != first.get(key)]
+        differ = [f"{key} {value(payload['meta'], key)!r} (not {value(first, key)!r})" for key in COMPARABLE
+                  if value(payload["meta"], key) != value(first, key)]
         if differ:
             raise SystemExit(f"--combine: {path} was measured differently from {paths[0]}: {'; '.join(differ)}")
         for setting, peers in payload["results"].items():
@@ -298,7 +308,9 @@ def combine(paths: list[Path]) -> tuple[dict, dict]:
 def markdown(meta: dict, mode: Mode, results: dict) -> str:
     lines = ["# PushT, state and image (LeRobot's pusht env)", "", harness.meta_line(meta), "",
              f"Mode `{meta['mode']}`: {mode.demos} scripted-expert demonstrations ({meta['frames']} frames, "
-             f"{mode.noise:.0%} perturbation steps; the expert: {meta['expert']}), "
+             f"{mode.noise:.0%} perturbation steps"
+             f"{', labelled with the expert action (DART)' if mode.perturbation_labels == 'expert' else ''}; "
+             f"the expert: {meta['expert']}), "
              f"{mode.tokenizer_epochs} tokenizer + {mode.prior_epochs} prior epochs for the two-stage peers "
              f"(the others train for the sum) at batch {mode.batch_size}, unless the epochs column says less, "
              f"lerobot-train seed {meta['train_seed']}; "
@@ -454,6 +466,9 @@ def image_caps(given: list[list[tuple[str, int]]]) -> dict[str, int]:
 def main() -> None:
     parser = harness.mode_parser(__doc__, MODES)
     parser.add_argument("--settings", nargs="+", choices=list(SETTINGS), help="default: the mode's")
+    parser.add_argument("--perturbation-labels", choices=PERTURBATION_LABELS,
+                        help="what a perturbation step of the demonstrations records: the push it executed (the "
+                             "default) or the expert's action in that state (DART-style; in a work dir of its own)")
     parser.add_argument("--max-image-epochs", nargs="+", type=image_cap, default=(), metavar="[PEER=]N",
                         help="cap image peers' epochs: N caps LeRobot's (vqbet, diffusion, act), PEER=N one peer "
                              "(e.g. quest_vqbet=10: its 5-frame window costs 5x quest's camera update)")
@@ -486,7 +501,8 @@ def main() -> None:
         write(args.results_dir, args.name, meta, mode, results)
         return
     caps = {s: image_caps(args.max_image_epochs) for s in CAMERA_SETTINGS} if args.max_image_epochs else None
-    mode = harness.resolve_mode(args, MODES, settings=args.settings and tuple(args.settings), max_epochs=caps)
+    mode = harness.resolve_mode(args, MODES, settings=args.settings and tuple(args.settings), max_epochs=caps,
+                                perturbation_labels=args.perturbation_labels)
     if args.training_resets and mode.episodes > mode.demos:
         parser.error(f"--training-resets: --episodes {mode.episodes} is more than the {mode.demos} demonstrations")
     if args.evaluate_saved:
@@ -504,7 +520,10 @@ def main() -> None:
         for setting in mode.settings:
             data, expert = harness.record({"env": "pusht", "obs_type": SETTINGS[setting].obs_type,
                                            "episodes_per_task": mode.demos, "seed": SEED, "noise": mode.noise,
-                                           **({} if SETTINGS[setting].video else {"video": False})},
+                                           **({} if SETTINGS[setting].video else {"video": False}),
+                                           # Named only where not the default, as kept recordings were made.
+                                           **({} if mode.perturbation_labels == "executed"
+                                              else {"perturbation_labels": mode.perturbation_labels})},
                                           recording_dir(work, setting))
             frames = harness.dataset_frames(data)
             spe = harness.steps_per_epoch(data, mode.batch_size)

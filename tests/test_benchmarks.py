@@ -213,6 +213,11 @@ def test_combined_calls_sit_in_one_table_only_when_they_measured_alike(tmp_path)
         bench.combine([quest, other])
     with pytest.raises(SystemExit, match="has image quest again"):
         bench.combine([quest, quest])
+    # A file older than a comparable field is read at the field's default: it combines with the default only.
+    older = call("older", {k: v for k, v in meta.items() if k != "perturbation_labels"}, ["quest_vqbet"])
+    bench.combine([call("executed", meta | {"perturbation_labels": "executed"}, ["quest"]), older])
+    with pytest.raises(SystemExit, match="perturbation_labels 'expert' \\(not 'executed'\\)"):
+        bench.combine([older, call("dart", meta | {"perturbation_labels": "expert"}, ["quest"])])
 
 
 def test_both_camera_settings_give_the_peers_the_same_flags():

@@ -85,6 +85,23 @@ def test_the_expert_records_the_pinned_episodes():
                                                               [38711.503495, 59439.494354]], rtol=1e-9)
 
 
+def test_expert_labels_keep_the_perturbed_states_and_relabel_only_the_perturbation_steps():
+    """DART-style labels: the same episodes (observations) as with the executed pushes recorded, each
+    perturbation step labelled with the expert's action in that state instead, every other step unchanged."""
+    executed, expert = ([ep for ep in pusht_episodes(2, 0, 0.2, 300, "environment_state_agent_pos",
+                                                    perturbation_labels=labels)] for labels in ("executed", "expert"))
+    relabelled = 0
+    for a, b in zip(executed, expert, strict=True):
+        assert len(a) == len(b)
+        for fa, fb in zip(a, b):
+            np.testing.assert_array_equal(fa["observation.environment_state"], fb["observation.environment_state"])
+            np.testing.assert_array_equal(fa["observation.state"], fb["observation.state"])
+        moved = [not np.array_equal(fa["action"], fb["action"]) for fa, fb in zip(a, b)]
+        relabelled += sum(moved)
+    frames = sum(len(e) for e in executed)
+    assert 0.1 * frames < relabelled < 0.3 * frames  # about the 20 % of steps perturbed
+
+
 def test_tee_geometry_is_gym_pusht_s():
     import pymunk
     from gym_pusht.envs.pusht import PushTEnv
@@ -164,12 +181,19 @@ def test_episodes_replay_to_success_and_frames_are_the_env_s(pusht_datasets):
      r"--obs_type of --env=pusht must be one of \('pixels_agent_pos', 'environment_state_agent_pos'\)"),
     ({"obs_type": "pixels"}, "--obs_type of --env=pusht must be one of"),
     ({"noise": 1.5}, "--noise for pusht is the fraction of perturbation steps"),
+    ({"perturbation_labels": "random"}, r"--perturbation_labels must be one of \('executed', 'expert'\)"),
 ])
 def test_bad_generator_input_names_the_flag(overrides, message, tmp_path):
     root = tmp_path / "pusht"
     with pytest.raises(ValueError, match=message):
         generate(GenerateConfig(env="pusht", episodes_per_task=1, root=root, repo_id="local/pusht", **overrides))
     assert not root.exists() and not list(tmp_path.iterdir())  # nothing written, no staging folder left
+
+
+def test_perturbation_labels_are_pusht_s_only(tmp_path):
+    with pytest.raises(ValueError, match="--perturbation_labels is pusht's"):
+        generate(GenerateConfig(env="maze", episodes_per_task=1, root=tmp_path / "maze", perturbation_labels="expert"))
+    assert not list(tmp_path.iterdir())
 
 
 def test_existing_root_is_kept(pusht_datasets):

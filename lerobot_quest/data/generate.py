@@ -48,6 +48,10 @@ class GenerateConfig:
     # metaworld, maze: std of the Gaussian noise added to expert actions (default 0.1; the QueST protocol uses
     # 0.2). pusht: the fraction of steps replaced by a random perturbation (default 0.05), for recovery diversity.
     noise: float | None = None
+    # pusht: what a perturbation step records as its action: "executed" (the random push; the recorded actions
+    # replay the episode) or "expert" (what the expert does in that state, DART-style: the recovery states without
+    # the random labels; the actions then no longer replay the episode).
+    perturbation_labels: str = "executed"
     # Steps before an attempt is abandoned (default 200; pusht 300, LeRobot's pusht episode length).
     episode_length: int | None = None
     # metaworld, maze: "state" (default) or "pixels_state" (adds an image_size^2 camera: MetaWorld's corner2, the
@@ -72,10 +76,13 @@ def generate(cfg: GenerateConfig, report: ExpertReport | None = None):
     if cfg.episodes_per_task < 1:
         raise ValueError(f"--episodes_per_task must be >= 1, got {cfg.episodes_per_task}")
     noise = default_noise if cfg.noise is None else cfg.noise
+    if cfg.env != "pusht" and cfg.perturbation_labels != "executed":
+        raise ValueError(f"--perturbation_labels is pusht's (--env={cfg.env} adds Gaussian noise to every action)")
     episode_length = cfg.episode_length or default_length
     if cfg.env == "pusht":
         report = report if report is not None else ExpertReport()
-        episodes = pusht_episodes(cfg.episodes_per_task, cfg.seed, noise, episode_length, obs_type, report)
+        episodes = pusht_episodes(cfg.episodes_per_task, cfg.seed, noise, episode_length, obs_type, report,
+                                  cfg.perturbation_labels)
         fps, features, robot_type = PUSHT_FPS, pusht_features(obs_type, rewards=True), "2d pointer"
     elif cfg.env == "maze":
         episodes = maze_episodes(cfg.episodes_per_task, cfg.seed, noise, episode_length, obs_type, cfg.image_size)

@@ -39,6 +39,7 @@ WALK_COST = 0.01  # keypoint px per px walked: prefers near pushes among equally
 WALK_LEAD = 40.0  # px ahead of the agent along its path (the PD target)
 START_LIMITS = (25.0, 487.0)  # push starts outside this box would put the agent in the walls
 PERTURBATION_STD = 20.0  # px: the target offset of a perturbation step
+PERTURBATION_LABELS = ("executed", "expert")  # what a perturbation step records as its action (pusht_episodes)
 
 
 def _rotation(angle: float) -> np.ndarray:
@@ -367,13 +368,18 @@ def _frame(obs: dict, action: np.ndarray, reward: float, success: bool) -> Frame
 
 
 def pusht_episodes(n_episodes: int, seed: int, noise: float, episode_length: int, obs_type: str,
-                   report: ExpertReport | None = None) -> Iterator[list[Frame]]:
+                   report: ExpertReport | None = None, perturbation_labels: str = "executed") -> Iterator[list[Frame]]:
     """Successful expert episodes from reset seeds TRAIN_SEED_OFFSET + seed, +1, ... (at most 3x `n_episodes`
     attempts). `noise`: the fraction of steps replaced by a perturbation (a target `PERTURBATION_STD` px around the
-    agent, after which the expert plans again), for recovery diversity. Each episode ends where the env's own
-    success check (coverage > 0.95) ends it; attempts that time out are dropped and counted in `report`."""
+    agent, after which the expert plans again), for recovery diversity. A perturbation step records the push it
+    executed (`perturbation_labels="executed"`: the actions replay the episode) or the expert's own action in that
+    state ("expert", DART-style: the states a perturbation leads to, without its random labels). Each episode ends
+    where the env's own success check (coverage > 0.95) ends it; attempts that time out are dropped and counted in
+    `report`."""
     if not 0.0 <= noise < 1.0:
         raise ValueError(f"--noise for pusht is the fraction of perturbation steps, in [0, 1); got {noise}")
+    if perturbation_labels not in PERTURBATION_LABELS:
+        raise ValueError(f"--perturbation_labels must be one of {PERTURBATION_LABELS}, got {perturbation_labels!r}")
     report = report if report is not None else ExpertReport()
     rng = np.random.default_rng(seed)
     env = make_pusht_env(obs_type, episode_length)
@@ -386,13 +392,15 @@ def pusht_episodes(n_episodes: int, seed: int, noise: float, episode_length: int
         frames: list[Frame] = []
         success, coverage = False, 0.0
         while True:
-            action = expert.act()
+            label = action = np.clip(expert.act(), 0.0, 512.0).astype(np.float32)
             if noise > 0 and rng.random() < noise:
-                action = expert.state()[0] + rng.normal(0.0, PERTURBATION_STD, 2)
+                action = np.clip(expert.state()[0] + rng.normal(0.0, PERTURBATION_STD, 2), 0.0, 512.0)
+                action = action.astype(np.float32)
                 expert.replan()
-            action = np.clip(action, 0.0, 512.0).astype(np.float32)
+                if perturbation_labels == "executed":
+                    label = action
             next_obs, reward, success, truncated, info = env.step(action)
-            frames.append(_frame(obs, action, float(reward), bool(success)))
+            frames.append(_frame(obs, label, float(reward), bool(success)))
             obs, coverage = next_obs, float(info["coverage"])
             if success or truncated:
                 break
