@@ -392,13 +392,12 @@ def pusht_episodes(n_episodes: int, seed: int, noise: float, episode_length: int
         frames: list[Frame] = []
         success, coverage = False, 0.0
         while True:
-            label = action = np.clip(expert.act(), 0.0, 512.0).astype(np.float32)
+            planned = action = np.clip(expert.act(), 0.0, 512.0).astype(np.float32)
             if noise > 0 and rng.random() < noise:
-                action = np.clip(expert.state()[0] + rng.normal(0.0, PERTURBATION_STD, 2), 0.0, 512.0)
-                action = action.astype(np.float32)
+                push = expert.state()[0] + rng.normal(0.0, PERTURBATION_STD, 2)
+                action = np.clip(push, 0.0, 512.0).astype(np.float32)
                 expert.replan()
-                if perturbation_labels == "executed":
-                    label = action
+            label = planned if perturbation_labels == "expert" else action
             next_obs, reward, success, truncated, info = env.step(action)
             frames.append(_frame(obs, label, float(reward), bool(success)))
             obs, coverage = next_obs, float(info["coverage"])
