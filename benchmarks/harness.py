@@ -239,19 +239,21 @@ def record(settings: dict, root: Path) -> tuple[Path, str | None]:
     """Scripted demonstrations (`lerobot-quest-generate` with `settings`, GenerateConfig's fields) at `root`, and
     what the expert achieved where it reports it (PushT); the same recording in a kept `--work-dir` is reused.
     A kept recording of other settings is refused, not recorded over: the runs beside it were trained on it, and
-    a later call would reuse them as if trained on the new one."""
+    a later call would reuse them as if trained on the new one. A setting one side leaves out is GenerateConfig's
+    default (markers written before a field existed name only what they set)."""
     from lerobot_quest.data.generate import GenerateConfig, generate
     from lerobot_quest.data.pusht import ExpertReport
 
+    defaults = {f.name: f.default for f in dataclasses.fields(GenerateConfig) if f.default is not dataclasses.MISSING}
     marker = root.parent / f"{root.name}.recorded.json"
     with claimed(root):
         if root.is_dir() and marker.is_file():
             saved = json.loads(marker.read_text())
-            kept = saved["settings"]
-            if kept == settings:
+            kept, asked = {**defaults, **saved["settings"]}, {**defaults, **settings}
+            if kept == asked:
                 return root, saved.get("expert")
-            differ = ", ".join(f"{key}={kept.get(key)!r} (asked: {settings.get(key)!r})"
-                               for key in sorted(settings.keys() | kept.keys()) if kept.get(key) != settings.get(key))
+            differ = ", ".join(f"{key}={kept.get(key)!r} (asked: {asked.get(key)!r})"
+                               for key in sorted(asked.keys() | kept.keys()) if kept.get(key) != asked.get(key))
             raise SystemExit(f"{root} was recorded with {differ}, and what {root.parent} keeps was made from it: "
                              f"give another --work-dir (or remove {root} to record again)")
         report, start = ExpertReport(), time.perf_counter()

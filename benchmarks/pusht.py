@@ -520,10 +520,8 @@ def main() -> None:
         for setting in mode.settings:
             data, expert = harness.record({"env": "pusht", "obs_type": SETTINGS[setting].obs_type,
                                            "episodes_per_task": mode.demos, "seed": SEED, "noise": mode.noise,
-                                           **({} if SETTINGS[setting].video else {"video": False}),
-                                           # Named only where not the default, as kept recordings were made.
-                                           **({} if mode.perturbation_labels == "executed"
-                                              else {"perturbation_labels": mode.perturbation_labels})},
+                                           "video": SETTINGS[setting].video,
+                                           "perturbation_labels": mode.perturbation_labels},
                                           recording_dir(work, setting))
             frames = harness.dataset_frames(data)
             spe = harness.steps_per_epoch(data, mode.batch_size)

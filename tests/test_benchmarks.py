@@ -158,6 +158,10 @@ def test_a_kept_recording_of_other_settings_is_refused_not_recorded_over(tmp_pat
     with pytest.raises(SystemExit, match=r"noise=0.05 \(asked: 0.2\).*another --work-dir"):
         harness.record({**kept, "noise": 0.2}, root)
     assert json.loads(marker.read_text())["settings"] == kept and root.is_dir()
+    # A setting the marker leaves out (written before the field existed) is the generator's default.
+    assert harness.record({**kept, "perturbation_labels": "executed", "video": True}, root) == (root, "100/100")
+    with pytest.raises(SystemExit, match=r"perturbation_labels='executed' \(asked: 'expert'\)"):
+        harness.record({**kept, "perturbation_labels": "expert"}, root)
 
 
 def test_a_call_for_other_settings_than_the_modes_does_not_overwrite_its_results():
