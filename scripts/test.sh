@@ -3,4 +3,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh test
-python -m pytest tests "$@"
+# One worker per core; a test file stays on one worker, so its module fixtures (a recorded dataset, a trained run)
+# are built once. Most tests wait on a LeRobot CLI subprocess, so two files at a time keep both cores busy.
+python -m pytest tests -n auto --dist loadfile "$@"

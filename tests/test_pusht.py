@@ -12,7 +12,8 @@ from tests.conftest import TINY_QUEST, load_json, run_cli, train
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_quest.data.generate import GenerateConfig, generate
-from lerobot_quest.data.pusht import TRAIN_SEED_OFFSET, PushSimulator, Tee, pusht_episodes
+from lerobot_quest.data.pusht import (PERTURBATION_LABELS, TRAIN_SEED_OFFSET, ExpertReport, PushSimulator, Tee,
+                                      pusht_episodes)
 from lerobot_quest.envs.pusht import PUSHT_TASK, make_pusht_env
 
 SEED = 3
@@ -86,20 +87,24 @@ def test_the_expert_records_the_pinned_episodes():
 
 
 def test_expert_labels_keep_the_perturbed_states_and_relabel_only_the_perturbation_steps():
-    """DART-style labels: the same episodes (observations) as with the executed pushes recorded, each
+    """DART-style labels: the same episode (observations) as with the executed pushes recorded, each
     perturbation step labelled with the expert's action in that state instead, every other step unchanged."""
-    executed, expert = ([ep for ep in pusht_episodes(2, 0, 0.2, 300, "environment_state_agent_pos",
-                                                    perturbation_labels=labels)] for labels in ("executed", "expert"))
-    relabelled = 0
-    for a, b in zip(executed, expert, strict=True):
-        assert len(a) == len(b)
-        for fa, fb in zip(a, b):
-            np.testing.assert_array_equal(fa["observation.environment_state"], fb["observation.environment_state"])
-            np.testing.assert_array_equal(fa["observation.state"], fb["observation.state"])
-        moved = [not np.array_equal(fa["action"], fb["action"]) for fa, fb in zip(a, b)]
-        relabelled += sum(moved)
-    frames = sum(len(e) for e in executed)
-    assert 0.1 * frames < relabelled < 0.3 * frames  # about the 20 % of steps perturbed
+    noise, seed = 0.2, 0
+    reports = {labels: ExpertReport() for labels in PERTURBATION_LABELS}
+    (executed,), (expert,) = (list(pusht_episodes(1, seed, noise, 300, "environment_state_agent_pos", report,
+                                                  perturbation_labels=labels)) for labels, report in reports.items())
+    assert all(report.attempts == 1 for report in reports.values())  # so the draws below are this episode's
+    # The generator's draws, replayed: one uniform a step, and a perturbation's two normals where it is below noise.
+    rng, perturbed = np.random.default_rng(seed), []
+    for _ in executed:
+        perturbed.append(bool(rng.random() < noise))
+        if perturbed[-1]:
+            rng.normal(size=2)
+    assert len(executed) == len(expert) and 0.1 * len(executed) < sum(perturbed) < 0.3 * len(executed)
+    for step, (a, b) in enumerate(zip(executed, expert)):
+        np.testing.assert_array_equal(a["observation.environment_state"], b["observation.environment_state"])
+        np.testing.assert_array_equal(a["observation.state"], b["observation.state"])
+        assert (not np.array_equal(a["action"], b["action"])) == perturbed[step], step
 
 
 def test_tee_geometry_is_gym_pusht_s():
