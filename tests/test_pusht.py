@@ -12,8 +12,7 @@ from tests.conftest import TINY_QUEST, load_json, run_cli, train
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_quest.data.generate import GenerateConfig, generate
-from lerobot_quest.data.pusht import (PERTURBATION_LABELS, TRAIN_SEED_OFFSET, ExpertReport, PushSimulator, Tee,
-                                      pusht_episodes)
+from lerobot_quest.data.pusht import TRAIN_SEED_OFFSET, ExpertReport, PushSimulator, Tee, pusht_episodes
 from lerobot_quest.envs.pusht import PUSHT_TASK, make_pusht_env
 
 SEED = 3
@@ -90,7 +89,7 @@ def test_expert_labels_keep_the_perturbed_states_and_relabel_only_the_perturbati
     """DART-style labels: the same episode (observations) as with the executed pushes recorded, each
     perturbation step labelled with the expert's action in that state instead, every other step unchanged."""
     noise, seed = 0.2, 0
-    reports = {labels: ExpertReport() for labels in PERTURBATION_LABELS}
+    reports = {"executed": ExpertReport(), "expert": ExpertReport()}
     (executed,), (expert,) = (list(pusht_episodes(1, seed, noise, 300, "environment_state_agent_pos", report,
                                                   perturbation_labels=labels)) for labels, report in reports.items())
     assert all(report.attempts == 1 for report in reports.values())  # so the draws below are this episode's
