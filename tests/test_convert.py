@@ -4,6 +4,7 @@ the env's features, trains with `lerobot-train`, and bad sources are refused wit
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import h5py
@@ -16,6 +17,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot_quest.data.convert import load_format, main
 from lerobot_quest.data.convert.inputs import ConvertInputError
 from lerobot_quest.data.convert.pusht import tee_keypoints
+from lerobot_quest.data.writer import write_dataset
 from tests.conftest import TINY_QUEST, run_cli, train
 
 LENGTHS = [12, 15, 10]  # longer than TINY_QUEST's chunk of 8
@@ -447,3 +449,15 @@ def test_bad_input_is_refused_naming_key_and_file(case, tmp_path):
     with pytest.raises(ConvertInputError, match=message):
         convert(fmt, source, out / "dataset")
     assert list(out.iterdir()) == []
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0,
+                    reason="libsvtav1 moves its caller to SCHED_FIFO only where it may: as root")
+def test_writing_a_video_dataset_leaves_the_scheduling_policy_as_it_was(tmp_path):
+    features = {"observation.image": {"dtype": "image", "shape": (64, 64, 3), "names": ["height", "width", "channel"]},
+                "action": {"dtype": "float32", "shape": (2,), "names": None}}
+    frames = [{"observation.image": np.full((64, 64, 3), 40 * t, np.uint8), "action": np.zeros(2, np.float32),
+               "task": "t"} for t in range(4)]
+    before = os.sched_getscheduler(0)
+    write_dataset(tmp_path / "video", "local/video", fps=10, features=features, episodes=[frames])
+    assert os.sched_getscheduler(0) == before == os.SCHED_OTHER

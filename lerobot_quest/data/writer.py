@@ -145,6 +145,23 @@ def env_frame(obs: dict[str, np.ndarray], action: np.ndarray, task: str) -> Fram
     return frame
 
 
+@contextmanager
+def scheduling_policy_kept() -> Iterator[None]:
+    """Put the calling thread's CPU scheduling policy back as it was. LeRobot encodes the videos with libsvtav1,
+    which, run as root, moves the encoding thread to SCHED_FIFO (measured 2026-12-21): the recording's busy loops,
+    and every process it starts afterwards (a test's or a benchmark's lerobot-train), would then run real-time and
+    starve the rest of the machine, down to OpenMP workers spinning for a core that never frees."""
+    if not hasattr(os, "sched_getscheduler"):  # not Linux
+        yield
+        return
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        yield
+    finally:
+        if os.sched_getscheduler(0) != policy:
+            os.sched_setscheduler(0, policy, param)
+
+
 def write_dataset(root: Path, repo_id: str, fps: int, features: dict, episodes: Iterable[list[Frame]],
                   overwrite: bool = False, robot_type: str | None = None, video: bool = True,
                   sources: Iterable[Path] = ()) -> LeRobotDataset:
@@ -163,12 +180,14 @@ def write_dataset(root: Path, repo_id: str, fps: int, features: dict, episodes: 
             for episode in episodes:
                 for frame in episode:
                     dataset.add_frame(frame)
-                dataset.save_episode()
+                with scheduling_policy_kept():
+                    dataset.save_episode()
                 n_episodes += 1
         finally:
             # Also on error: LeRobot's writers flush buffered metadata when closed (or garbage-collected), which
             # must happen before the staging folder is removed, not into a re-created one after it.
-            dataset.finalize()
+            with scheduling_policy_kept():
+                dataset.finalize()
         if n_episodes == 0:
             raise RuntimeError(f"no episodes were recorded for {repo_id}; nothing written to {root}")
     return LeRobotDataset(repo_id, root=root)
