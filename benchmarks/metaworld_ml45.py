@@ -16,6 +16,8 @@ the corner2 camera (`--image-size`, default 128, theirs) and the hand position +
 frame, no object or goal state, in the demonstrations and in the evaluation env alike. `--shots 0` leaves out
 the few-shot part (multitask only). `--replan-ablation K` adds rows of quest's checkpoints evaluated replanning K
 times a chunk (quick mode: 2; 16 = after every action of quest_cpu.yaml's chunk), multitask and few-shot.
+`--pretrain-seed S` pretrains with lerobot-train seed S (default 0) on the same demonstrations and evaluation
+episodes, kept as runs of their own beside seed 0's: a second pretraining seed for the multitask spread.
 
 Budgets are in epochs of the dataset they train on (the authors count epochs): the two-stage peers spend
 `tokenizer_epochs` on their tokenizer and `prior_epochs` on the prior, the others train for the sum. Every
@@ -111,6 +113,9 @@ class Mode:
     diffusion_args: tuple[str, ...] = field(default_factory=tuple)
     obs_type: str = "state"  # what the demonstrations record and the evaluation env returns (--obs-type)
     image_size: int = 128  # camera size of the pixels_* obs types (the authors': 128)
+    # lerobot-train's seed of the multitask pretraining; another seed is another run (and its own few-shot runs) in
+    # the same --work-dir, on the same demonstrations and evaluation episodes.
+    pretrain_seed: int = 0
 
 
 QUICK_TASKS = ("button-press-v3", "reach-v3", "door-open-v3", "drawer-close-v3", "plate-slide-v3")
@@ -260,10 +265,16 @@ def shown(values: list[float]) -> str:
     return f"{average:.1f}" if std is None else f"{average:.1f} ± {std:.1f}"
 
 
+def run_dir(work: Path, name: str, mode: Mode) -> Path:
+    """Where run `name` of the mode's pretraining seed is kept (seed 0: the name alone, as before the flag)."""
+    return work / (f"{name}_pretrain{mode.pretrain_seed}" if mode.pretrain_seed else name)
+
+
 def budget(mode: Mode, spe: int, shot_spe: int) -> str:
     text = (f"two-stage peers {mode.tokenizer_epochs} tokenizer + {mode.prior_epochs} prior epochs "
             f"({mode.tokenizer_epochs * spe} + {mode.prior_epochs * spe} lerobot-train steps at batch "
-            f"{mode.batch_size}), the others {mode.tokenizer_epochs + mode.prior_epochs} epochs")
+            f"{mode.batch_size}), the others {mode.tokenizer_epochs + mode.prior_epochs} epochs, lerobot-train seed "
+            f"{mode.pretrain_seed}")
     if mode.shots:
         text += f"; few-shot {mode.finetune_epochs} epochs ({mode.finetune_epochs * shot_spe} steps)"
     return text
@@ -482,8 +493,8 @@ def pretrain(peer: str, mode: Mode, data: Path, work: Path, spe: int) -> dict:
     first_epoch = mode.tokenizer_epochs if two_stage else 0  # checkpoints before it hold an untrained prior
     print(f"... {peer}: multitask training, {total} steps", flush=True)
     policy_args = harness.peer_args(peer, mode.tokenizer_epochs * spe, mode.quest_preset, mode.diffusion_args)
-    out = work / f"{peer}_multitask"
-    trained = harness.train(policy_args, data, out, total, mode.batch_size, SEED,
+    out = run_dir(work, f"{peer}_multitask", mode)
+    trained = harness.train(policy_args, data, out, total, mode.batch_size, mode.pretrain_seed,
                             save_freq=harness.save_freq(mode.save_every, mode.curve_every, spe))
     curve, multitask = {}, {}
     for step, checkpoint in harness.curve_checkpoints(out, mode.curve_every * spe).items():
@@ -508,7 +519,7 @@ def finetune(peer: str, key: str, seed: int, pretrained: Path, mode: Mode, work:
     replan = REPLAN if harness.base_peer(peer) == "quest" else None
     print(f"... {peer}: {mode.shots}-shot fine-tuning ({key}, seed {seed})", flush=True)
     total = mode.finetune_epochs * spe
-    out = work / f"{peer}_{key}_seed{seed}"
+    out = run_dir(work, f"{peer}_{key}_seed{seed}", mode)
     tuned = harness.train(finetune_args(peer, pretrained, key), data, out,
                           total, mode.batch_size, seeds["train"], save_freq=mode.finetune_curve_every * spe or None)
     episodes = shot_episodes(mode)

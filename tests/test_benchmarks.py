@@ -121,6 +121,22 @@ def test_a_few_shot_variant_runs_for_the_peer_it_names_only():
     assert bench.finetune_args("quest", checkpoint, "no_decoder_l1")[1:] == []
 
 
+def test_a_second_pretraining_seed_keeps_runs_of_its_own_beside_seed_0s(tmp_path):
+    """Seed 0's runs keep their names (kept work dirs are reused); another seed's, few-shot ones included, differ."""
+    sys.path.insert(0, str(BENCHMARKS))
+    import harness
+    import metaworld_ml45 as bench
+
+    parser = harness.mode_parser(bench.__doc__, bench.MODES)
+    first = harness.resolve_mode(parser.parse_args(["--large"]), bench.MODES)
+    second = harness.resolve_mode(parser.parse_args(["--large", "--pretrain-seed", "1"]), bench.MODES)
+    assert (first.pretrain_seed, second.pretrain_seed) == (0, 1)
+    names = ("quest_multitask", "quest_fewshot_seed0")
+    assert [bench.run_dir(tmp_path, n, first) for n in names] == [tmp_path / n for n in names]
+    assert not {bench.run_dir(tmp_path, n, second) for n in names} & {tmp_path / n for n in names}
+    assert "lerobot-train seed 1" in bench.budget(second, 100, 10)
+
+
 def test_image_epoch_caps_name_a_peer_or_lerobots_image_peers():
     sys.path.insert(0, str(BENCHMARKS))
     import pusht as bench
