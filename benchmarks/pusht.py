@@ -25,7 +25,9 @@ its last checkpoint (one every `curve_every` epochs, or `--save-every`), so a ru
 sessions and finished by a last call with every peer; `--evaluate-saved` evaluates, beside a training under way in
 another process, the curve checkpoints it has saved so far (the training call then reuses them). Where the runs are
 no longer in one work dir, `--combine A.json B.json ...` writes the tables from the results files of separate calls,
-refusing files that did not measure on the same demonstrations, budget and evaluation episodes. `--train-seed`
+refusing files that did not measure on the same demonstrations, budget and evaluation episodes; a peer's shorter
+run of its own (quest given a capped peer's epochs) sits beside its longest and is what the targets compare at that
+budget. `--train-seed`
 trains every named peer again from another lerobot-train seed (its runs kept beside the first seed's). Writes
 benchmarks/results/pusht[_<mode>][_<settings>][_seed<N>].{md,json,png} and <name>_curve.png.
 """
@@ -276,7 +278,9 @@ def value(meta: dict, key: str):
 
 def combine(paths: list[Path]) -> tuple[dict, dict]:
     """The meta and results of earlier calls as those of one call, each setting's peers side by side; the caps of
-    every call kept, `combined_from` naming the files."""
+    every call kept, `combined_from` naming the files. A peer in several files at other epochs is its run at the
+    most epochs, the others kept as its `own_runs` (a run whose schedule fits a capped peer's budget: the targets
+    compare it, not a checkpoint halfway through the longer schedule)."""
     loaded = []
     for path in paths:
         try:
@@ -284,7 +288,7 @@ def combine(paths: list[Path]) -> tuple[dict, dict]:
         except (OSError, json.JSONDecodeError) as error:
             raise SystemExit(f"--combine: cannot read {path} as a pusht.py results file: {error}") from None
     first = loaded[0]["meta"]
-    merged: dict[str, dict] = {}
+    runs: dict[str, dict[str, dict[int, dict]]] = {}  # setting -> peer -> epochs -> result
     for path, payload in zip(paths, loaded):
         differ = [f"{key} {value(payload['meta'], key)!r} (not {value(first, key)!r})" for key in COMPARABLE
                   if value(payload["meta"], key) != value(first, key)]
@@ -292,15 +296,22 @@ def combine(paths: list[Path]) -> tuple[dict, dict]:
             raise SystemExit(f"--combine: {path} was measured differently from {paths[0]}: {'; '.join(differ)}")
         for setting, peers in payload["results"].items():
             for peer, result in peers.items():
-                if peer in merged.setdefault(setting, {}):
-                    raise SystemExit(f"--combine: {path} has {setting} {peer} again (an earlier file has it)")
-                merged[setting][peer] = result
+                if result["epochs"] in runs.setdefault(setting, {}).setdefault(peer, {}):
+                    raise SystemExit(f"--combine: {path} has {setting} {peer} at {result['epochs']} epochs again "
+                                     "(an earlier file has it)")
+                runs[setting][peer][result["epochs"]] = result
+    merged = {setting: {peer: {**by_epochs[max(by_epochs)],
+                               **({"own_runs": {str(e): by_epochs[e] for e in sorted(by_epochs)[:-1]}}
+                                  if len(by_epochs) > 1 else {})}
+                        for peer, by_epochs in peers.items()} for setting, peers in runs.items()}
     results = {setting: {p: merged[setting][p] for p in (*SETTINGS[setting].peers, *ABLATIONS) if p in merged[setting]}
                for setting in SETTINGS if setting in merged}
     caps: dict[str, dict[str, int]] = {}
-    for payload in loaded:
+    for payload in loaded:  # a cap that gave a peer its own shorter run is not the cap of its main run
         for setting, peers in payload["meta"]["max_epochs"].items():
-            caps.setdefault(setting, {}).update(peers)
+            caps.setdefault(setting, {}).update({peer: cap for peer, cap in peers.items()
+                                                 if str(cap) not in merged.get(setting, {}).get(peer, {})
+                                                 .get("own_runs", {})})
     meta = {**first, "settings": list(results), "max_epochs": caps, "combined_from": [str(p) for p in paths]}
     return meta, results
 
@@ -322,9 +333,11 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
                   f"episodes: {', '.join(f'`{Path(p).name}`' for p in meta['combined_from'])}.", ""]
     for setting, peers in results.items():
         lines += [f"## {SETTINGS[setting].title} (`--env.obs_type={SETTINGS[setting].obs_type}`)", ""]
-        rows = [[peer, r["epochs"], r["metrics"]["final_coverage"], r["metrics"].get("final_coverage_sem"),
-                 r["metrics"]["max_coverage"], r["metrics"]["pc_success"], r["train"]["wall_s"] / 60,
-                 r["train"]["update_s"]] for peer, r in peers.items()]
+        runs = [(peer, r) for peer, main in peers.items()
+                for r in (main, *main.get("own_runs", {}).values())]
+        rows = [[peer if r is peers[peer] else f"{peer}, a run of its own", r["epochs"], r["metrics"]["final_coverage"],
+                 r["metrics"].get("final_coverage_sem"), r["metrics"]["max_coverage"], r["metrics"]["pc_success"],
+                 r["train"]["wall_s"] / 60, r["train"]["update_s"]] for peer, r in runs]
         lines += harness.md_table(["peer", "epochs", "final coverage", "± s.e. (over episodes)", "max coverage",
                                    "pc_success", "train wall (min)", "update (s)"], rows)
         rows = [[peer, variant, json.dumps(INFERENCE_VARIANTS[variant][1]), m["final_coverage"],
@@ -359,9 +372,12 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
 
 
 def at_epochs(result: dict, epochs: float) -> dict[str, float]:
-    """A peer's evaluation after `epochs` (its curve's checkpoint there; its last at its own budget)."""
+    """A peer's evaluation after `epochs`: its last at its own budget, else the last of a run of its own with that
+    budget (`own_runs`, from `--combine`), else its curve's checkpoint there."""
     if epochs == result["epochs"]:
         return result["metrics"]
+    if (own := result.get("own_runs", {}).get(str(epochs))) is not None:
+        return own["metrics"]
     curve = {float(e): m for e, m in result["curve"].items()}
     if epochs not in curve:
         raise ValueError(f"no checkpoint after {epochs} epochs (the curve has {sorted(curve)}): curve_every must "

@@ -202,6 +202,10 @@ def test_image_targets_hold_our_checkpoint_at_a_capped_peers_epochs_against_it()
     results = {"image": {"quest": peer(35, 0.28, {10.0: 0.02, 35.0: 0.28}), "diffusion": peer(10, 0.05, {10.0: 0.05})}}
     rows = {name: (shown, met) for name, shown, met in bench.targets(results)}
     assert rows["image: quest final coverage >= diffusion's at 10 epochs"] == ("0.020 vs 0.050", "**no**")
+    # A run of quest's own at that budget (--combine's own_runs) is compared instead of the longer run's checkpoint.
+    results["image"]["quest"]["own_runs"] = {"10": peer(10, 0.1, {10.0: 0.1})}
+    rows = {name: (shown, met) for name, shown, met in bench.targets(results)}
+    assert rows["image: quest final coverage >= diffusion's at 10 epochs"] == ("0.100 vs 0.050", "yes")
     results["image"]["diffusion"] = peer(12, 0.05, {12.0: 0.05})
     with pytest.raises(ValueError, match="no checkpoint after 12 epochs"):
         bench.targets(results)
@@ -231,8 +235,17 @@ def test_combined_calls_sit_in_one_table_only_when_they_measured_alike(tmp_path)
     other = call("other", meta | {"frames": 7}, ["vqbet"])
     with pytest.raises(SystemExit, match="other.json was measured differently .*: frames 7 \\(not 0\\)"):
         bench.combine([quest, other])
-    with pytest.raises(SystemExit, match="has image quest again"):
+    with pytest.raises(SystemExit, match="has image quest at 10 epochs again"):
         bench.combine([quest, quest])
+    # quest again at other epochs (a run of its own at a capped peer's budget): kept beside its longest run, and
+    # its cap is not the longest run's.
+    longer = tmp_path / "longer.json"
+    longer.write_text(json.dumps({"meta": meta, "results": {"image": {"quest": {
+        "epochs": 35, "metrics": {"final_coverage": 0.3, "pc_success": 0.0}, "curve": {}}}}}))
+    own = call("quest10", meta, ["quest"], {"image": {"quest": 10}})
+    combined, results = bench.combine([own, longer, lerobot])
+    assert results["image"]["quest"]["epochs"] == 35 and list(results["image"]["quest"]["own_runs"]) == ["10"]
+    assert combined["max_epochs"] == {"image": {"act": 10}}
     # A file older than a comparable field is read at the field's default: it combines with the default only.
     older = call("older", {k: v for k, v in meta.items() if k != "perturbation_labels"}, ["quest_vqbet"])
     bench.combine([call("executed", meta | {"perturbation_labels": "executed"}, ["quest"]), older])
