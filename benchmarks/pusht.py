@@ -27,9 +27,8 @@ another process, the curve checkpoints it has saved so far (the training call th
 no longer in one work dir, `--combine A.json B.json ...` writes the tables from the results files of separate calls,
 refusing files that did not measure on the same demonstrations, budget and evaluation episodes; a peer's shorter
 run of its own (quest given a capped peer's epochs) sits beside its longest and is what the targets compare at that
-budget. `--train-seed`
-trains every named peer again from another lerobot-train seed (its runs kept beside the first seed's). Writes
-benchmarks/results/pusht[_<mode>][_<settings>][_seed<N>].{md,json,png} and <name>_curve.png.
+budget. `--train-seed` trains every named peer again from another lerobot-train seed (its runs kept beside the
+first seed's). Writes benchmarks/results/pusht[_<mode>][_<settings>][_seed<N>].{md,json,png} and <name>_curve.png.
 """
 
 from __future__ import annotations
