@@ -315,6 +315,12 @@ def combine(paths: list[Path]) -> tuple[dict, dict]:
     return meta, results
 
 
+def every_run(peers: dict) -> list[tuple[str, dict, bool]]:
+    """A setting's runs for its table: each peer's, then its shorter runs of its own (`own_runs`), flagged."""
+    return [(peer, r, r is not main) for peer, main in peers.items()
+            for r in (main, *main.get("own_runs", {}).values())]
+
+
 def markdown(meta: dict, mode: Mode, results: dict) -> str:
     lines = ["# PushT, state and image (LeRobot's pusht env)", "", harness.meta_line(meta), "",
              f"Mode `{meta['mode']}`: {mode.demos} scripted-expert demonstrations ({meta['frames']} frames, "
@@ -323,7 +329,7 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
              f"the expert: {meta['expert']}), "
              f"{mode.tokenizer_epochs} tokenizer + {mode.prior_epochs} prior epochs for the two-stage peers "
              f"(the others train for the sum) at batch {mode.batch_size}, unless the epochs column says less, "
-             f"lerobot-train seed {meta['train_seed']}; "
+             f"lerobot-train seed {meta.get('train_seed', SEED)}; "
              f"{mode.episodes} seeded episodes of at most {mode.episode_length} steps (seeds {EVAL_SEED}+). "
              "Coverage is gym-pusht's reward, clip(coverage / 0.95, 0, 1): final = at the episode's last step, "
              f"max = its best step (VQ-BeT's metrics). Video decoding: {meta['video_backend']}.", ""]
@@ -332,11 +338,9 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
                   f"episodes: {', '.join(f'`{Path(p).name}`' for p in meta['combined_from'])}.", ""]
     for setting, peers in results.items():
         lines += [f"## {SETTINGS[setting].title} (`--env.obs_type={SETTINGS[setting].obs_type}`)", ""]
-        runs = [(peer, r) for peer, main in peers.items()
-                for r in (main, *main.get("own_runs", {}).values())]
-        rows = [[peer if r is peers[peer] else f"{peer}, a run of its own", r["epochs"], r["metrics"]["final_coverage"],
+        rows = [[f"{peer}, a run of its own" if own else peer, r["epochs"], r["metrics"]["final_coverage"],
                  r["metrics"].get("final_coverage_sem"), r["metrics"]["max_coverage"], r["metrics"]["pc_success"],
-                 r["train"]["wall_s"] / 60, r["train"]["update_s"]] for peer, r in runs]
+                 r["train"]["wall_s"] / 60, r["train"]["update_s"]] for peer, r, own in every_run(peers)]
         lines += harness.md_table(["peer", "epochs", "final coverage", "± s.e. (over episodes)", "max coverage",
                                    "pc_success", "train wall (min)", "update (s)"], rows)
         rows = [[peer, variant, json.dumps(INFERENCE_VARIANTS[variant][1]), m["final_coverage"],
@@ -436,12 +440,13 @@ def plot(results: dict, path: Path, key: str = "metrics") -> None:
             ax.set_ylim(0, 100)
             ax.legend(fontsize=8)
         else:
-            names = list(peers)
+            runs = every_run(peers)
             for i, metric in enumerate(("final_coverage", "max_coverage")):
-                ax.bar([x + (i - 0.5) * 0.4 for x in range(len(names))],
-                       [peers[p]["metrics"][metric] for p in names], 0.4, label=metric.replace("_", " "))
+                ax.bar([x + (i - 0.5) * 0.4 for x in range(len(runs))],
+                       [r["metrics"][metric] for _, r, _ in runs], 0.4, label=metric.replace("_", " "))
             ax.axhline(SETTINGS[setting].paper, color="gray", linestyle="--", linewidth=1, label="VQ-BeT paper (final)")
-            ax.set_xticks(range(len(names)), [f"{p}\n{peers[p]['epochs']} ep" for p in names], fontsize=8)
+            ticks = [f"{p}\n{r['epochs']} ep" + ("\nown run" if own else "") for p, r, own in runs]
+            ax.set_xticks(range(len(runs)), ticks, fontsize=8)
             ax.set_ylim(0, 1)
             ax.set_ylabel("coverage")
             ax.legend(fontsize=8)
