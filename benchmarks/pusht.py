@@ -267,12 +267,13 @@ def run_peer(peer: str, setting: str, data: Path, work: Path, mode: Mode, spe: i
 COMPARABLE = ("mode", "seed", "train_seed", "eval_seed", "frames", "video_backend", "demos", "noise",
               "perturbation_labels", "tokenizer_epochs", "prior_epochs", "batch_size", "episodes", "episode_length",
               "curve_every")
-MODE_DEFAULTS = {f.name: f.default for f in fields(Mode) if f.default is not MISSING}  # what older files left out
+# What older files left out: the mode's fields, and --train-seed (files before it trained at SEED).
+DEFAULTS = {f.name: f.default for f in fields(Mode) if f.default is not MISSING} | {"train_seed": SEED}
 
 
 def value(meta: dict, key: str):
-    """A results file's `key`, or the mode's default where the file is older than the field."""
-    return meta.get(key, MODE_DEFAULTS.get(key))
+    """A results file's `key`, or its default where the file is older than the field."""
+    return meta.get(key, DEFAULTS.get(key))
 
 
 def combine(paths: list[Path]) -> tuple[dict, dict]:
@@ -329,7 +330,7 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
              f"the expert: {meta['expert']}), "
              f"{mode.tokenizer_epochs} tokenizer + {mode.prior_epochs} prior epochs for the two-stage peers "
              f"(the others train for the sum) at batch {mode.batch_size}, unless the epochs column says less, "
-             f"lerobot-train seed {meta.get('train_seed', SEED)}; "
+             f"lerobot-train seed {value(meta, 'train_seed')}; "
              f"{mode.episodes} seeded episodes of at most {mode.episode_length} steps (seeds {EVAL_SEED}+). "
              "Coverage is gym-pusht's reward, clip(coverage / 0.95, 0, 1): final = at the episode's last step, "
              f"max = its best step (VQ-BeT's metrics). Video decoding: {meta['video_backend']}.", ""]
