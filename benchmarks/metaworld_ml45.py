@@ -18,6 +18,11 @@ the few-shot part (multitask only). `--replan-ablation K` adds rows of quest's c
 times a chunk (quick mode: 2; 16 = after every action of quest_cpu.yaml's chunk), multitask and few-shot.
 `--pretrain-seed S` pretrains with lerobot-train seed S (default 0) on the same demonstrations and evaluation
 episodes, kept as runs of their own beside seed 0's: a second pretraining seed for the multitask spread.
+`--combine A.json B.json ... --name N` trains nothing: it writes the tables of separate calls' results files (the
+same demonstrations and evaluation episodes; budgets and pretraining seeds may differ), each peer's runs at one
+budget a row with mean ± std over their pretraining seeds. `--num-workers K` gives lerobot-train K loader
+processes: a run alone on the 2 cores loads its batches beside its updates (LeRobot diffusion: 0.53 s a step
+instead of 1.4 here).
 
 Budgets are in epochs of the dataset they train on (the authors count epochs): the two-stage peers spend
 `tokenizer_epochs` on their tokenizer and `prior_epochs` on the prior, the others train for the sum. Every
@@ -116,6 +121,10 @@ class Mode:
     # lerobot-train's seed of the multitask pretraining; another seed is another run (and its own few-shot runs) in
     # the same --work-dir, on the same demonstrations and evaluation episodes.
     pretrain_seed: int = 0
+    # lerobot-train's data loader processes (its --num_workers): a run alone on the machine loads its batches
+    # beside the updates instead of between them (LeRobot's loader takes 0.3-0.7 s a batch here). Another value is
+    # another lerobot-train command, so a kept run is reused only at the value it was trained with.
+    num_workers: int = 0
 
 
 QUICK_TASKS = ("button-press-v3", "reach-v3", "door-open-v3", "drawer-close-v3", "plate-slide-v3")
@@ -362,10 +371,11 @@ def best(runs: list[dict]) -> list[float]:
     return [max(run["curve"].values()) if run.get("curve") else mean(run["success"].values()) for run in runs]
 
 
-def targets(results: dict, mode: Mode) -> list[list[object]]:
-    def row(name: str, value: float, goal: float, text: str | None = None) -> list[object]:
-        return [name, text or f"{value:.1f}", "yes" if value >= goal else "**no**"]
+def target_row(name: str, measured: float, goal: float, text: str | None = None) -> list[object]:
+    return [name, text or f"{measured:.1f}", "yes" if measured >= goal else "**no**"]
 
+
+def targets(results: dict, mode: Mode) -> list[list[object]]:
     rows = []
     lerobot_peers = [p for p in results if not p.startswith("quest")]
     scores = {"multitask": {p: mean(r["multitask"].values()) for p, r in results.items()}}
@@ -375,41 +385,182 @@ def targets(results: dict, mode: Mode) -> list[list[object]]:
         best_peer = max((score[p] for p in lerobot_peers), default=None)
         for ours in ("quest", "quest_vqbet"):
             if ours in score and best_peer is not None:
-                rows.append(row(f"{ours} {setting} >= best LeRobot peer + {TARGETS['margin']:.0f} points",
-                                score[ours], best_peer + TARGETS["margin"], f"{score[ours]:.1f} vs {best_peer:.1f}"))
+                rows.append(target_row(f"{ours} {setting} >= best LeRobot peer + {TARGETS['margin']:.0f} points",
+                                       score[ours], best_peer + TARGETS["margin"],
+                                       f"{score[ours]:.1f} vs {best_peer:.1f}"))
     if "quest" not in results:
         return rows
     quest = results["quest"]
     goal = CAMERA_MULTITASK_TARGET if has_camera(mode.obs_type) else TARGETS["multitask"]
-    rows.append(row(f"quest multitask >= {goal:.0f} %", scores["multitask"]["quest"], goal))
+    rows.append(target_row(f"quest multitask >= {goal:.0f} %", scores["multitask"]["quest"], goal))
     if "reach-v3" in quest["multitask"]:
-        rows.append(row(f"quest reach-v3 >= {TARGETS['reach']:.0f} %", quest["multitask"]["reach-v3"],
-                        TARGETS["reach"]))
+        rows.append(target_row(f"quest reach-v3 >= {TARGETS['reach']:.0f} %", quest["multitask"]["reach-v3"],
+                               TARGETS["reach"]))
     if mode.shots:
         fewshot = overall(quest["fewshot"]["fewshot"])
-        rows.append(row(f"quest few-shot >= {TARGETS['fewshot']:.0f} %", mean(fewshot), TARGETS["fewshot"],
-                        shown(fewshot)))
+        rows.append(target_row(f"quest few-shot >= {TARGETS['fewshot']:.0f} %", mean(fewshot), TARGETS["fewshot"],
+                               shown(fewshot)))
         if "quest_vqbet" in results:
             other = overall(results["quest_vqbet"]["fewshot"]["fewshot"])
             average, std = spread(other)
-            rows.append(row("quest few-shot >= quest_vqbet few-shot - 1 std", mean(fewshot), average - (std or 0),
-                            f"{shown(fewshot)} vs {shown(other)}"))
+            rows.append(target_row("quest few-shot >= quest_vqbet few-shot - 1 std", mean(fewshot),
+                                   average - (std or 0), f"{shown(fewshot)} vs {shown(other)}"))
     return rows
 
 
-def plot(mode: Mode, results: dict, path: Path) -> None:
-    """Success per task and overall; few-shot bars are the mean across seeds with their std."""
+# What results files must share to sit in one table (`--combine`): the demonstrations and the evaluation
+# episodes. Their budgets and pretraining seeds may differ: those are what a combined table compares.
+COMPARABLE = ("seed", "eval_seed", "tasks", "held_out", "demos", "demo_noise", "demo_length", "train_frames",
+              "batch_size", "episodes", "episode_length", "shot_episodes", "obs_type", "image_size")
+# What older files left out: the mode's fields that have defaults (files before --pretrain-seed pretrained at 0).
+DEFAULTS = {f.name: f.default for f in dataclasses.fields(Mode) if f.default is not dataclasses.MISSING}
+
+
+def value(meta: dict, key: str):
+    """A results file's `key`, or its default where the file is older than the field."""
+    return meta.get(key, DEFAULTS.get(key))
+
+
+def epochs_label(meta: dict, peer: str) -> str:
+    """A peer's pretraining budget in a results file, as a two-stage peer splits it or as the others train."""
+    tokenizer, prior = value(meta, "tokenizer_epochs"), value(meta, "prior_epochs")
+    two_stage = harness.base_peer(peer).startswith("quest")
+    return f"{tokenizer} + {prior} epochs" if two_stage else f"{tokenizer + prior} epochs"
+
+
+def combine(paths: list[Path]) -> tuple[dict, dict[str, dict]]:
+    """The meta and runs of earlier calls, each peer's runs at one budget grouped over their pretraining seeds
+    (`{"peer (budget)": {"peer": ..., "pretrain_seeds": [...], "runs": [result per seed]}}`), in the files' order;
+    `combined_from` names the files. A pretraining in two files (the same multitask success: a later call
+    fine-tuned from it) is one run with the few-shot runs of both. Files measured on other demonstrations or
+    episodes are refused, and so is a run twice (another result for the same peer, budget and pretraining seed)."""
+    loaded = []
+    for path in paths:
+        try:
+            loaded.append(json.loads(path.read_text()))
+        except (OSError, json.JSONDecodeError) as error:
+            raise SystemExit(f"--combine: cannot read {path} as a metaworld_ml45.py results file: {error}") from None
+    first = loaded[0]["meta"]
+    shots = {value(payload["meta"], "shots") for payload in loaded} - {0}
+    if len(shots) > 1:
+        raise SystemExit(f"--combine: the files' few-shot runs take {sorted(shots)} demonstrations; one table "
+                         "holds one number of shots")
+    groups: dict[str, dict] = {}
+    for path, payload in zip(paths, loaded):
+        meta = payload["meta"]
+        differ = [f"{key} {value(meta, key)!r} (not {value(first, key)!r})" for key in COMPARABLE
+                  if value(meta, key) != value(first, key)]
+        if differ:
+            raise SystemExit(f"--combine: {path} was measured differently from {paths[0]}: {'; '.join(differ)}")
+        seed = value(meta, "pretrain_seed")
+        for peer, result in payload["results"].items():
+            label = f"{peer} ({epochs_label(meta, peer)})"
+            group = groups.setdefault(label, {"peer": peer, "pretrain_seeds": [], "runs": []})
+            if seed not in group["pretrain_seeds"]:
+                group["pretrain_seeds"].append(seed)
+                group["runs"].append(result)
+                continue
+            kept = group["runs"][group["pretrain_seeds"].index(seed)]
+            if kept["multitask"] != result["multitask"] or kept["fewshot"].keys() & result["fewshot"].keys():
+                raise SystemExit(f"--combine: {path} has {label} at pretraining seed {seed} again (an earlier file "
+                                 "has it)")
+            # The same pretraining seen by two calls (one of them fine-tuning from it): its few-shot runs joined.
+            kept["fewshot"] = {**kept["fewshot"], **result["fewshot"]}
+    meta = {**first, "shots": max(shots, default=0), "peers": [g["peer"] for g in groups.values()],
+            "budget": "each run's own (the tables)", "combined_from": [str(p) for p in paths]}
+    return meta, groups
+
+
+def mode_of(meta: dict) -> Mode:
+    """The mode a results file was measured in."""
+    return Mode(**{f.name: meta[f.name] for f in dataclasses.fields(Mode) if f.name in meta})
+
+
+def pooled_fewshot(group: dict) -> dict[str, list[dict]]:
+    """A group's few-shot columns (its own runs, then its variants'), each the runs of every few-shot seed of every
+    pretraining seed."""
+    columns: dict[str, list[dict]] = {}
+    for result in group["runs"]:
+        for key, runs in result["fewshot"].items():
+            columns.setdefault("" if key == "fewshot" else variant_label(key), []).extend(runs)
+    return columns
+
+
+def combined_fewshot(groups: dict[str, dict]) -> dict[str, list[dict]]:
+    """The few-shot columns of a combined table: every group's, then its variants' ("group, what changed")."""
+    return {f"{label}, {key}" if key else label: runs for label, group in groups.items()
+            for key, runs in pooled_fewshot(group).items()}
+
+
+def combined_markdown(meta: dict, mode: Mode, groups: dict[str, dict]) -> str:
+    files = ", ".join(f"`{Path(p).name}`" for p in meta["combined_from"])
+    lines = [f"# MetaWorld multitask{' and few-shot' if mode.shots else ''} ({inputs(mode)}), combined", "",
+             harness.meta_line(meta), "",
+             f"Mode `{meta['mode']}`, combined from {files}: {len(mode.tasks)} ML45 training tasks x {mode.demos} "
+             f"scripted demonstrations (expert noise {mode.demo_noise}, {meta['train_frames']} frames), the same "
+             f"{mode.episodes} seeded episodes of at most {mode.episode_length} steps per task in every file; each "
+             "run's budget in its name, mean ± std over its pretraining seeds (lerobot-train's seed).", "",
+             "## Multitask success (%) over pretraining seeds", ""]
+    rows = []
+    for label, group in groups.items():
+        per_seed = [mean(r["multitask"].values()) for r in group["runs"]]
+        high = mean(sum(v >= 90 for v in r["multitask"].values()) for r in group["runs"])
+        low = mean(sum(v <= 20 for v in r["multitask"].values()) for r in group["runs"])
+        rows.append([label, ", ".join(map(str, group["pretrain_seeds"])), ", ".join(f"{v:.1f}" for v in per_seed),
+                     f"**{shown(per_seed)}**", f"{high:g} / {low:g}",
+                     ", ".join(f"{r['train']['wall_s'] / 60:.0f}" for r in group["runs"])])
+    lines += harness.md_table(["run", "pretraining seeds", "overall per seed", "mean ± std",
+                               f"tasks at >= 90 % / <= 20 % (of {len(mode.tasks)}, mean over seeds)",
+                               "train wall (min, per seed)"], rows)
+    lines += ["", "## Multitask success (%) per task, mean over pretraining seeds", ""]
+    lines += harness.md_table(["task", *groups], [[task, *(mean(r["multitask"][task] for r in g["runs"])
+                                                          for g in groups.values())] for task in mode.tasks])
+    fewshot = combined_fewshot(groups)
+    if fewshot:
+        lines += ["", f"## {mode.shots}-shot success on held-out tasks (%, last checkpoint; mean ± std over every "
+                  "few-shot seed of every pretraining seed)", ""]
+        rows = [[task, *(shown([run["success"][task] for run in runs]) for runs in fewshot.values())]
+                for task in mode.held_out]
+        rows.append(["**overall**", *(shown(overall(runs)) for runs in fewshot.values())])
+        rows.append(["runs", *(len(runs) for runs in fewshot.values())])
+        lines += harness.md_table(["task", *fewshot], rows)
+    lines += ["", "## Targets", ""]
+    lines += harness.md_table(["target", "measured", "met"], combined_targets(mode, groups))
+    return "\n".join(lines + [""])
+
+
+def combined_targets(mode: Mode, groups: dict[str, dict]) -> list[list[object]]:
+    """The issue's targets for every quest run (its variants included) of a combined table, each at its budget."""
+    multitask = {label: [mean(r["multitask"].values()) for r in g["runs"]] for label, g in groups.items()}
+    lerobot = {label: mean(v) for label, v in multitask.items() if not groups[label]["peer"].startswith("quest")}
+    goal = CAMERA_MULTITASK_TARGET if has_camera(mode.obs_type) else TARGETS["multitask"]
+    rows = []
+    for label, group in groups.items():
+        if harness.base_peer(group["peer"]) != "quest":
+            continue
+        ours = mean(multitask[label])
+        rows.append(target_row(f"{label} multitask >= {goal:.0f} %", ours, goal, shown(multitask[label])))
+        for other, theirs in lerobot.items():
+            rows.append(target_row(f"{label} multitask >= {other} + {TARGETS['margin']:.0f} points", ours,
+                                   theirs + TARGETS["margin"], f"{ours:.1f} vs {theirs:.1f}"))
+        runs = pooled_fewshot(group).get("")
+        if runs:
+            rows.append(target_row(f"{label} few-shot >= {TARGETS['fewshot']:.0f} %", mean(overall(runs)),
+                                   TARGETS["fewshot"], shown(overall(runs))))
+    return rows
+
+
+def plot(mode: Mode, multitask: dict[str, list[dict]], fewshot: dict[str, list[dict]], path: Path) -> None:
+    """Success per task and overall, each bar the mean over its runs (seeds) with their std: `multitask` and
+    `fewshot` map a column to its runs' success per task (no few-shot panel where `fewshot` is empty)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = [("multitask", mode.tasks, {p: [r["multitask"]] for p, r in results.items()})]
-    if mode.shots:
-        panels.append(("fewshot", mode.held_out, {p: [run["success"] for run in r["fewshot"]["fewshot"]]
-                                                  for p, r in results.items()}))
+    panels = [("multitask", mode.tasks, multitask)] + ([("fewshot", mode.held_out, fewshot)] if fewshot else [])
     many = len(mode.tasks) > 12  # the 45 tasks: overall only, next to the held-out tasks
-    fig, axes = plt.subplots(1, len(panels), figsize=(13 if mode.shots else 7, 4.5), squeeze=False,
+    fig, axes = plt.subplots(1, len(panels), figsize=(13 if fewshot else 7, 4.5), squeeze=False,
                              gridspec_kw={"width_ratios": [1 if many and setting == "multitask" else len(tasks) + 1
                                                            for setting, tasks, _ in panels]})
     for ax, (setting, tasks, runs) in zip(axes[0], panels):
@@ -423,7 +574,7 @@ def plot(mode: Mode, results: dict, path: Path) -> None:
         ax.set_xticks(range(len(labels)), [label.removesuffix("-v3") for label in labels], rotation=30, fontsize=8)
         ax.set_ylim(0, 100)
         ax.set_ylabel("success (%)")
-        ax.set_title(setting if setting == "multitask" else f"{mode.shots}-shot, {mode.seeds} seed(s)")
+        ax.set_title(setting if setting == "multitask" else f"{mode.shots}-shot, mean ± std over seeds")
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -495,7 +646,8 @@ def pretrain(peer: str, mode: Mode, data: Path, work: Path, spe: int) -> dict:
     policy_args = harness.peer_args(peer, mode.tokenizer_epochs * spe, mode.quest_preset, mode.diffusion_args)
     out = run_dir(work, f"{peer}_multitask", mode)
     trained = harness.train(policy_args, data, out, total, mode.batch_size, mode.pretrain_seed,
-                            save_freq=harness.save_freq(mode.save_every, mode.curve_every, spe))
+                            save_freq=harness.save_freq(mode.save_every, mode.curve_every, spe),
+                            num_workers=mode.num_workers)
     curve, multitask = {}, {}
     for step, checkpoint in harness.curve_checkpoints(out, mode.curve_every * spe).items():
         epoch = round(step / spe, 2)
@@ -520,8 +672,8 @@ def finetune(peer: str, key: str, seed: int, pretrained: Path, mode: Mode, work:
     print(f"... {peer}: {mode.shots}-shot fine-tuning ({key}, seed {seed})", flush=True)
     total = mode.finetune_epochs * spe
     out = run_dir(work, f"{peer}_{key}_seed{seed}", mode)
-    tuned = harness.train(finetune_args(peer, pretrained, key), data, out,
-                          total, mode.batch_size, seeds["train"], save_freq=mode.finetune_curve_every * spe or None)
+    tuned = harness.train(finetune_args(peer, pretrained, key), data, out, total, mode.batch_size, seeds["train"],
+                          save_freq=mode.finetune_curve_every * spe or None, num_workers=mode.num_workers)
     episodes = shot_episodes(mode)
     evaluations = {round(step / spe, 2): evaluate(checkpoint, mode.held_out, mode, episodes, seeds["eval"], replan)
                    for step, checkpoint in harness.checkpoints(out).items()}  # the last step's included
@@ -575,7 +727,22 @@ def main() -> None:
     parser.add_argument("--name", help="results file name (default: metaworld_ml45[_<mode>][_<obs type>])")
     parser.add_argument("--jobs", type=int, default=1, help="few-shot runs of a peer trained and evaluated at once, "
                                                             "each in its own process (one core each)")
+    parser.add_argument("--combine", nargs="+", type=Path, metavar="RESULTS_JSON",
+                        help="train nothing: write the tables of these calls' results files side by side, each peer's "
+                             "runs at one budget as mean ± std over their pretraining seeds (the same demonstrations "
+                             "and evaluation episodes)")
     args = parser.parse_args()
+    if args.combine:
+        if not args.name:
+            parser.error("--combine needs --name (the files it reads keep theirs)")
+        meta, groups = combine(args.combine)
+        mode = mode_of(meta)
+        harness.write_results(args.results_dir, args.name, meta, {"results": groups},
+                              combined_markdown(meta, mode, groups))
+        plot(mode, {label: [r["multitask"] for r in g["runs"]] for label, g in groups.items()},
+             {label: [run["success"] for run in runs] for label, runs in combined_fewshot(groups).items()},
+             args.results_dir / f"{args.name}.png")
+        return
     mode = harness.resolve_mode(args, MODES, tasks=args.tasks and tuple(args.tasks),
                                 held_out=args.held_out and tuple(args.held_out),
                                 finetune_variants=None if args.finetune_variants is None
@@ -597,7 +764,9 @@ def main() -> None:
                                     budget=budget(mode, spe, shot_spe), **vars(mode))
         results = {peer: run_peer(peer, mode, train_data, work, spe, args.jobs) for peer in args.peers}
         harness.write_results(args.results_dir, name, meta, {"results": results}, markdown(meta, mode, results))
-        plot(mode, results, args.results_dir / f"{name}.png")
+        plot(mode, {p: [r["multitask"]] for p, r in results.items()},
+             {p: [run["success"] for run in r["fewshot"]["fewshot"]] for p, r in results.items() if r["fewshot"]},
+             args.results_dir / f"{name}.png")
         plot_curve(results, args.results_dir / f"{name}_curve.png")
     finally:
         if args.work_dir is None:

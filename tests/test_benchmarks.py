@@ -73,8 +73,10 @@ def test_metaworld_benchmark_from_the_camera_smoke(tmp_path):
     data = _run("metaworld_ml45.py", tmp_path, "--obs-type", "pixels_robot_state", "--image-size", "32",
                 "--shots", "0", "--peers", "quest", "--tasks", "reach-v3", "--demos", "1", "--tokenizer-epochs", "1",
                 "--prior-epochs", "1", "--batch-size", "64", "--episodes", "1", "--episode-length", "5",
-                "--name", "metaworld_ml45")
+                "--num-workers", "1", "--work-dir", str(tmp_path / "work"), "--name", "metaworld_ml45")
     assert data["meta"]["obs_type"] == "pixels_robot_state" and data["meta"]["image_size"] == 32
+    # The camera frames decoded in a loader process of lerobot-train's own.
+    assert "--num_workers=1" in json.loads((tmp_path / "work" / "quest_multitask.result.json").read_text())["command"]
     results = data["results"]["quest"]
     assert set(results["multitask"]) == {"reach-v3"} and results["fewshot"] == {}
     report = (tmp_path / "metaworld_ml45.md").read_text()
@@ -135,6 +137,54 @@ def test_a_second_pretraining_seed_keeps_runs_of_its_own_beside_seed_0s(tmp_path
     assert [bench.run_dir(tmp_path, n, first) for n in names] == [tmp_path / n for n in names]
     assert not {bench.run_dir(tmp_path, n, second) for n in names} & {tmp_path / n for n in names}
     assert "lerobot-train seed 1" in bench.budget(second, 100, 10)
+
+
+def test_metaworld_runs_of_separate_calls_are_grouped_over_their_pretraining_seeds(tmp_path, monkeypatch):
+    """`--combine`: a peer's runs at one budget become one row over their pretraining seeds, another budget another
+    row; a pretraining seen again by a few-shot call joins its runs; other demonstrations or a run twice refused."""
+    sys.path.insert(0, str(BENCHMARKS))
+    import harness
+    import metaworld_ml45 as bench
+
+    mode = bench.MODES["large"]
+    meta = harness.machine_info(mode="large", seed=bench.SEED, eval_seed=bench.EVAL_SEED, train_frames=100,
+                                budget="b", **bench.dataclasses.asdict(mode))
+
+    def call(name, peers, success, fewshot=None, **changed):
+        path = tmp_path / f"{name}.json"
+        result = {"multitask": dict.fromkeys(mode.tasks, success), "curve": {}, "variants": {},
+                  "train": {"wall_s": 60.0}, "fewshot": fewshot or {}}
+        path.write_text(json.dumps({"meta": meta | changed, "results": {peer: result for peer in peers}}))
+        return path
+
+    older = {k: v for k, v in meta.items() if k != "pretrain_seed"}  # a file older than --pretrain-seed: seed 0
+    seed0 = tmp_path / "seed0.json"
+    seed0.write_text(json.dumps({"meta": older, "results": {"quest_offset": {
+        "multitask": dict.fromkeys(mode.tasks, 80.0), "curve": {}, "variants": {}, "train": {"wall_s": 60.0},
+        "fewshot": {}}}}))
+    seed1 = call("seed1", ["quest_offset"], 90.0, pretrain_seed=1)
+    shots = {"fewshot": [{"success": dict.fromkeys(mode.held_out, s)} for s in (70.0, 74.0)]}
+    tuned = call("tuned", ["quest_offset"], 80.0, shots, shots=5)  # seed 0's pretraining again, fine-tuned from
+    diffusion = call("diffusion", ["diffusion"], 30.0, prior_epochs=0)
+    combined, groups = bench.combine([seed0, seed1, tuned, diffusion])
+    assert list(groups) == ["quest_offset (3 + 6 epochs)", "diffusion (3 epochs)"]
+    assert groups["quest_offset (3 + 6 epochs)"]["pretrain_seeds"] == [0, 1]
+    assert list(groups["quest_offset (3 + 6 epochs)"]["runs"][0]["fewshot"]) == ["fewshot"]
+    assert combined["shots"] == 5 and combined["combined_from"][-1] == str(diffusion)
+    report = bench.combined_markdown(combined, bench.mode_of(combined), groups)
+    assert "| quest_offset (3 + 6 epochs) | 0, 1 | 80.0, 90.0 | **85.0 ± 7.1** |" in report
+    assert "| **overall** | 72.0 ± 2.8 |" in report and "| diffusion (3 epochs) | 0 | 30.0 | **30.0** |" in report
+    assert "| quest_offset (3 + 6 epochs) multitask >= diffusion (3 epochs) + 10 points | 85.0 vs 30.0 | yes" in report
+    monkeypatch.setattr(sys, "argv", ["metaworld_ml45.py", "--combine", str(seed0), str(seed1), str(tuned),
+                                      str(diffusion), "--name", "combined", "--results-dir", str(tmp_path / "out")])
+    bench.main()  # the command: the same tables, and the bars of every run with its spread over seeds
+    assert (tmp_path / "out" / "combined.md").read_text() == report and (tmp_path / "out" / "combined.png").is_file()
+    with pytest.raises(SystemExit, match="has quest_offset \\(3 \\+ 6 epochs\\) at pretraining seed 1 again"):
+        bench.combine([seed1, call("again", ["quest_offset"], 91.0, pretrain_seed=1)])
+    with pytest.raises(SystemExit, match="other.json was measured differently .*: demos 50 \\(not 20\\)"):
+        bench.combine([seed1, call("other", ["quest"], 50.0, demos=50)])
+    with pytest.raises(SystemExit, match="take \\[5, 10\\] demonstrations"):
+        bench.combine([tuned, call("ten", ["quest"], 50.0, shots, shots=10)])
 
 
 def test_image_epoch_caps_name_a_peer_or_lerobots_image_peers():
