@@ -455,6 +455,26 @@ def machine_info(**settings) -> dict[str, object]:
     }
 
 
+def comparable_results(paths: list[Path], script: str, comparable: tuple[str, ...],
+                       value: Callable[[dict, str], object]) -> list[dict]:
+    """The results files of earlier calls of `script`, for `--combine`: refused, naming the file and the fields,
+    unless every one agrees with the first on each `comparable` meta field (`value(meta, key)` reads a field,
+    with its default where a file is older than it)."""
+    loaded = []
+    for path in paths:
+        try:
+            loaded.append(json.loads(path.read_text()))
+        except (OSError, json.JSONDecodeError) as error:
+            raise SystemExit(f"--combine: cannot read {path} as a {script} results file: {error}") from None
+    first = loaded[0]["meta"]
+    for path, payload in zip(paths, loaded):
+        differ = [f"{key} {value(payload['meta'], key)!r} (not {value(first, key)!r})" for key in comparable
+                  if value(payload["meta"], key) != value(first, key)]
+        if differ:
+            raise SystemExit(f"--combine: {path} was measured differently from {paths[0]}: {'; '.join(differ)}")
+    return loaded
+
+
 def write_results(results_dir: Path, name: str, meta: dict, data: dict, markdown: str) -> None:
     """`<name>.json` (everything measured) and `<name>.md` (the tables) under `results_dir`."""
     results_dir.mkdir(parents=True, exist_ok=True)

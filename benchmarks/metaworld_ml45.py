@@ -434,12 +434,7 @@ def combine(paths: list[Path]) -> tuple[dict, dict[str, dict]]:
     `combined_from` names the files. A pretraining in two files (the same multitask success: a later call
     fine-tuned from it) is one run with the few-shot runs of both. Files measured on other demonstrations or
     episodes are refused, and so is a run twice (another result for the same peer, budget and pretraining seed)."""
-    loaded = []
-    for path in paths:
-        try:
-            loaded.append(json.loads(path.read_text()))
-        except (OSError, json.JSONDecodeError) as error:
-            raise SystemExit(f"--combine: cannot read {path} as a metaworld_ml45.py results file: {error}") from None
+    loaded = harness.comparable_results(paths, "metaworld_ml45.py", COMPARABLE, value)
     first = loaded[0]["meta"]
     shots = {value(payload["meta"], "shots") for payload in loaded} - {0}
     if len(shots) > 1:
@@ -448,10 +443,6 @@ def combine(paths: list[Path]) -> tuple[dict, dict[str, dict]]:
     groups: dict[str, dict] = {}
     for path, payload in zip(paths, loaded):
         meta = payload["meta"]
-        differ = [f"{key} {value(meta, key)!r} (not {value(first, key)!r})" for key in COMPARABLE
-                  if value(meta, key) != value(first, key)]
-        if differ:
-            raise SystemExit(f"--combine: {path} was measured differently from {paths[0]}: {'; '.join(differ)}")
         seed = value(meta, "pretrain_seed")
         for peer, result in payload["results"].items():
             label = f"{peer} ({epochs_label(meta, peer)})"

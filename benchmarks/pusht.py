@@ -281,19 +281,10 @@ def combine(paths: list[Path]) -> tuple[dict, dict]:
     every call kept, `combined_from` naming the files. A peer in several files at other epochs is its run at the
     most epochs, the others kept as its `own_runs` (a run whose schedule fits a capped peer's budget: the targets
     compare it, not a checkpoint halfway through the longer schedule)."""
-    loaded = []
-    for path in paths:
-        try:
-            loaded.append(json.loads(path.read_text()))
-        except (OSError, json.JSONDecodeError) as error:
-            raise SystemExit(f"--combine: cannot read {path} as a pusht.py results file: {error}") from None
+    loaded = harness.comparable_results(paths, "pusht.py", COMPARABLE, value)
     first = loaded[0]["meta"]
     runs: dict[str, dict[str, dict[int, dict]]] = {}  # setting -> peer -> epochs -> result
     for path, payload in zip(paths, loaded):
-        differ = [f"{key} {value(payload['meta'], key)!r} (not {value(first, key)!r})" for key in COMPARABLE
-                  if value(payload["meta"], key) != value(first, key)]
-        if differ:
-            raise SystemExit(f"--combine: {path} was measured differently from {paths[0]}: {'; '.join(differ)}")
         for setting, peers in payload["results"].items():
             for peer, result in peers.items():
                 if result["epochs"] in runs.setdefault(setting, {}).setdefault(peer, {}):
