@@ -433,7 +433,7 @@ def combine(paths: list[Path]) -> tuple[dict, dict[str, dict]]:
     (`{"peer (budget)": {"peer": ..., "pretrain_seeds": [...], "runs": [result per seed]}}`), in the files' order;
     `combined_from` names the files. A pretraining in two files (the same multitask success: a later call
     fine-tuned from it) is one run with the few-shot runs of both. Files measured on other demonstrations or
-    episodes are refused, and so is a run twice (another result for the same peer, budget and pretraining seed)."""
+    episodes are refused, and so is a run twice with other results (the same peer, budget and pretraining seed)."""
     loaded = harness.comparable_results(paths, "metaworld_ml45.py", COMPARABLE, value)
     first = loaded[0]["meta"]
     shots = {value(payload["meta"], "shots") for payload in loaded} - {0}
@@ -451,12 +451,21 @@ def combine(paths: list[Path]) -> tuple[dict, dict[str, dict]]:
                 group["pretrain_seeds"].append(seed)
                 group["runs"].append(result)
                 continue
+            # The same pretraining seen by two calls (a later one fine-tuning from it): its few-shot runs joined,
+            # where both have a variant's the one with more seeds (its first seeds the other's, reused).
             kept = group["runs"][group["pretrain_seeds"].index(seed)]
-            if kept["multitask"] != result["multitask"] or kept["fewshot"].keys() & result["fewshot"].keys():
-                raise SystemExit(f"--combine: {path} has {label} at pretraining seed {seed} again (an earlier file "
-                                 "has it)")
-            # The same pretraining seen by two calls (one of them fine-tuning from it): its few-shot runs joined.
-            kept["fewshot"] = {**kept["fewshot"], **result["fewshot"]}
+            joined = dict(kept["fewshot"])
+            for key, runs in result["fewshot"].items():
+                shorter, longer = sorted((joined.get(key, []), runs), key=len)
+                if longer[:len(shorter)] != shorter:
+                    break
+                joined[key] = longer
+            else:
+                if kept["multitask"] == result["multitask"]:
+                    kept["fewshot"] = joined
+                    continue
+            raise SystemExit(f"--combine: {path} has {label} at pretraining seed {seed} again (an earlier file has "
+                             "other results for it)")
     meta = {**first, "shots": max(shots, default=0), "peers": [g["peer"] for g in groups.values()],
             "budget": "each run's own (the tables)", "combined_from": [str(p) for p in paths]}
     return meta, groups

@@ -165,22 +165,30 @@ def test_metaworld_runs_of_separate_calls_are_grouped_over_their_pretraining_see
     seed1 = call("seed1", ["quest_offset"], 90.0, pretrain_seed=1)
     shots = {"fewshot": [{"success": dict.fromkeys(mode.held_out, s)} for s in (70.0, 74.0)]}
     tuned = call("tuned", ["quest_offset"], 80.0, shots, shots=5)  # seed 0's pretraining again, fine-tuned from
+    # A later call on the first few-shot seed again (reused) and a variant of it: the variant joins, the runs stay.
+    variant = call("variant", ["quest_offset"], 80.0, {"fewshot": shots["fewshot"][:1],
+                                                       "no_decoder_l1": shots["fewshot"][:1]}, shots=5)
     diffusion = call("diffusion", ["diffusion"], 30.0, prior_epochs=0)
-    combined, groups = bench.combine([seed0, seed1, tuned, diffusion])
+    combined, groups = bench.combine([seed0, seed1, tuned, variant, diffusion])
     assert list(groups) == ["quest_offset (3 + 6 epochs)", "diffusion (3 epochs)"]
     assert groups["quest_offset (3 + 6 epochs)"]["pretrain_seeds"] == [0, 1]
-    assert list(groups["quest_offset (3 + 6 epochs)"]["runs"][0]["fewshot"]) == ["fewshot"]
+    joined = groups["quest_offset (3 + 6 epochs)"]["runs"][0]["fewshot"]
+    assert joined == {"fewshot": shots["fewshot"], "no_decoder_l1": shots["fewshot"][:1]}
     assert combined["shots"] == 5 and combined["combined_from"][-1] == str(diffusion)
     report = bench.combined_markdown(combined, bench.mode_of(combined), groups)
     assert "| quest_offset (3 + 6 epochs) | 0, 1 | 80.0, 90.0 | **85.0 ± 7.1** |" in report
     assert "| **overall** | 72.0 ± 2.8 |" in report and "| diffusion (3 epochs) | 0 | 30.0 | **30.0** |" in report
     assert "| quest_offset (3 + 6 epochs) multitask >= diffusion (3 epochs) + 10 points | 85.0 vs 30.0 | yes" in report
     monkeypatch.setattr(sys, "argv", ["metaworld_ml45.py", "--combine", str(seed0), str(seed1), str(tuned),
-                                      str(diffusion), "--name", "combined", "--results-dir", str(tmp_path / "out")])
+                                      str(variant), str(diffusion), "--name", "combined",
+                                      "--results-dir", str(tmp_path / "out")])
     bench.main()  # the command: the same tables, and the bars of every run with its spread over seeds
     assert (tmp_path / "out" / "combined.md").read_text() == report and (tmp_path / "out" / "combined.png").is_file()
     with pytest.raises(SystemExit, match="has quest_offset \\(3 \\+ 6 epochs\\) at pretraining seed 1 again"):
         bench.combine([seed1, call("again", ["quest_offset"], 91.0, pretrain_seed=1)])
+    other_shots = {"fewshot": [{"success": dict.fromkeys(mode.held_out, 10.0)}]}  # seed 0 fine-tuned otherwise
+    with pytest.raises(SystemExit, match="at pretraining seed 0 again"):
+        bench.combine([tuned, call("other_shots", ["quest_offset"], 80.0, other_shots, shots=5)])
     with pytest.raises(SystemExit, match="other.json was measured differently .*: demos 50 \\(not 20\\)"):
         bench.combine([seed1, call("other", ["quest"], 50.0, demos=50)])
     with pytest.raises(SystemExit, match="take \\[5, 10\\] demonstrations"):
