@@ -21,7 +21,7 @@ episodes, kept as runs of their own beside seed 0's: a second pretraining seed f
 `--combine A.json B.json ... --name N` trains nothing: it writes the tables of separate calls' results files (the
 same demonstrations and evaluation episodes; budgets and pretraining seeds may differ), each peer's runs at one
 budget a row with mean ± std over their pretraining seeds. `--num-workers K` gives lerobot-train K loader
-processes: a run alone on the 2 cores loads its batches beside its updates (LeRobot diffusion: 0.53 s a step
+processes: a run alone on the 2 cores loads its batches beside its updates (LeRobot diffusion: 0.38 s a step
 instead of 1.4 here).
 
 Budgets are in epochs of the dataset they train on (the authors count epochs): the two-stage peers spend
