@@ -455,6 +455,12 @@ def machine_info(**settings) -> dict[str, object]:
     }
 
 
+def mode_from_meta(mode_class: type, meta: dict):
+    """The mode a results file was measured in: its meta's values of the mode's fields (defaults where it is older
+    than a field)."""
+    return mode_class(**{f.name: meta[f.name] for f in dataclasses.fields(mode_class) if f.name in meta})
+
+
 def comparable_results(paths: list[Path], script: str, comparable: tuple[str, ...],
                        value: Callable[[dict, str], object]) -> list[dict]:
     """The results files of earlier calls of `script`, for `--combine`: refused, naming the file and the fields,

@@ -454,26 +454,22 @@ def combine(paths: list[Path]) -> tuple[dict, dict[str, dict]]:
             # The same pretraining seen by two calls (a later one fine-tuning from it): its few-shot runs joined,
             # where both have a variant's the one with more seeds (its first seeds the other's, reused).
             kept = group["runs"][group["pretrain_seeds"].index(seed)]
-            joined = dict(kept["fewshot"])
-            for key, runs in result["fewshot"].items():
-                shorter, longer = sorted((joined.get(key, []), runs), key=len)
-                if longer[:len(shorter)] != shorter:
-                    break
-                joined[key] = longer
-            else:
-                if kept["multitask"] == result["multitask"]:
-                    kept["fewshot"] = joined
-                    continue
-            raise SystemExit(f"--combine: {path} has {label} at pretraining seed {seed} again (an earlier file has "
-                             "other results for it)")
+            joined = {key: max(kept["fewshot"].get(key, []), result["fewshot"].get(key, []), key=len)
+                      for key in {**kept["fewshot"], **result["fewshot"]}}
+            reused = all(joined[key][:len(runs)] == runs for call in (kept, result)
+                         for key, runs in call["fewshot"].items())
+            if kept["multitask"] != result["multitask"] or not reused:
+                raise SystemExit(f"--combine: {path} has {label} at pretraining seed {seed} again (an earlier file "
+                                 "has other results for it)")
+            kept["fewshot"] = joined
     meta = {**first, "shots": max(shots, default=0), "peers": [g["peer"] for g in groups.values()],
             "budget": "each run's own (the tables)", "combined_from": [str(p) for p in paths]}
     return meta, groups
 
 
-def mode_of(meta: dict) -> Mode:
-    """The mode a results file was measured in."""
-    return Mode(**{f.name: meta[f.name] for f in dataclasses.fields(Mode) if f.name in meta})
+def multitask_per_seed(group: dict) -> list[float]:
+    """A group's multitask success over its tasks, one value per pretraining seed."""
+    return [mean(r["multitask"].values()) for r in group["runs"]]
 
 
 def pooled_fewshot(group: dict) -> dict[str, list[dict]]:
@@ -503,7 +499,7 @@ def combined_markdown(meta: dict, mode: Mode, groups: dict[str, dict]) -> str:
              "## Multitask success (%) over pretraining seeds", ""]
     rows = []
     for label, group in groups.items():
-        per_seed = [mean(r["multitask"].values()) for r in group["runs"]]
+        per_seed = multitask_per_seed(group)
         high = mean(sum(v >= 90 for v in r["multitask"].values()) for r in group["runs"])
         low = mean(sum(v <= 20 for v in r["multitask"].values()) for r in group["runs"])
         rows.append([label, ", ".join(map(str, group["pretrain_seeds"])), ", ".join(f"{v:.1f}" for v in per_seed),
@@ -531,7 +527,7 @@ def combined_markdown(meta: dict, mode: Mode, groups: dict[str, dict]) -> str:
 
 def combined_targets(mode: Mode, groups: dict[str, dict]) -> list[list[object]]:
     """The issue's targets for every quest run (its variants included) of a combined table, each at its budget."""
-    multitask = {label: [mean(r["multitask"].values()) for r in g["runs"]] for label, g in groups.items()}
+    multitask = {label: multitask_per_seed(group) for label, group in groups.items()}
     lerobot = {label: mean(v) for label, v in multitask.items() if not groups[label]["peer"].startswith("quest")}
     goal = CAMERA_MULTITASK_TARGET if has_camera(mode.obs_type) else TARGETS["multitask"]
     rows = []
@@ -736,7 +732,7 @@ def main() -> None:
         if not args.name:
             parser.error("--combine needs --name (the files it reads keep theirs)")
         meta, groups = combine(args.combine)
-        mode = mode_of(meta)
+        mode = harness.mode_from_meta(Mode, meta)
         harness.write_results(args.results_dir, args.name, meta, {"results": groups},
                               combined_markdown(meta, mode, groups))
         plot(mode, {label: [r["multitask"] for r in g["runs"]] for label, g in groups.items()},

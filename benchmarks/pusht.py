@@ -509,7 +509,7 @@ def main() -> None:
         if not args.name:
             parser.error("--combine needs --name (the files it reads keep theirs)")
         meta, results = combine(args.combine)
-        mode = Mode(**{f.name: meta[f.name] for f in fields(Mode) if f.name in meta})
+        mode = harness.mode_from_meta(Mode, meta)
         write(args.results_dir, args.name, meta, mode, results)
         return
     caps = {s: image_caps(args.max_image_epochs) for s in CAMERA_SETTINGS} if args.max_image_epochs else None

@@ -175,7 +175,7 @@ def test_metaworld_runs_of_separate_calls_are_grouped_over_their_pretraining_see
     joined = groups["quest_offset (3 + 6 epochs)"]["runs"][0]["fewshot"]
     assert joined == {"fewshot": shots["fewshot"], "no_decoder_l1": shots["fewshot"][:1]}
     assert combined["shots"] == 5 and combined["combined_from"][-1] == str(diffusion)
-    report = bench.combined_markdown(combined, bench.mode_of(combined), groups)
+    report = bench.combined_markdown(combined, harness.mode_from_meta(bench.Mode, combined), groups)
     assert "| quest_offset (3 + 6 epochs) | 0, 1 | 80.0, 90.0 | **85.0 ± 7.1** |" in report
     assert "| **overall** | 72.0 ± 2.8 |" in report and "| diffusion (3 epochs) | 0 | 30.0 | **30.0** |" in report
     assert "| quest_offset (3 + 6 epochs) multitask >= diffusion (3 epochs) + 10 points | 85.0 vs 30.0 | yes" in report
