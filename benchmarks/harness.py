@@ -461,6 +461,18 @@ def mode_from_meta(mode_class: type, meta: dict):
     return mode_class(**{f.name: meta[f.name] for f in dataclasses.fields(mode_class) if f.name in meta})
 
 
+def meta_reader(mode_class: type, **older: object) -> Callable[[dict, str], object]:
+    """`value(meta, key)`: a results file's field, or its default where the file is older than the field (the mode's
+    defaults, and `older`: fields outside the mode with the value that files before them used)."""
+    defaults = {f.name: f.default for f in dataclasses.fields(mode_class) if f.default is not dataclasses.MISSING}
+    defaults |= older
+
+    def value(meta: dict, key: str):
+        return meta.get(key, defaults.get(key))
+
+    return value
+
+
 def comparable_results(paths: list[Path], script: str, comparable: tuple[str, ...],
                        value: Callable[[dict, str], object]) -> list[dict]:
     """The results files of earlier calls of `script`, for `--combine`: refused, naming the file and the fields,

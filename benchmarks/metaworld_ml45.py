@@ -413,12 +413,7 @@ def targets(results: dict, mode: Mode) -> list[list[object]]:
 COMPARABLE = ("seed", "eval_seed", "tasks", "held_out", "demos", "demo_noise", "demo_length", "train_frames",
               "batch_size", "episodes", "episode_length", "shot_episodes", "obs_type", "image_size")
 # What older files left out: the mode's fields that have defaults (files before --pretrain-seed pretrained at 0).
-DEFAULTS = {f.name: f.default for f in dataclasses.fields(Mode) if f.default is not dataclasses.MISSING}
-
-
-def value(meta: dict, key: str):
-    """A results file's `key`, or its default where the file is older than the field."""
-    return meta.get(key, DEFAULTS.get(key))
+value = harness.meta_reader(Mode)
 
 
 def epochs_label(meta: dict, peer: str) -> str:

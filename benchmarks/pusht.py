@@ -37,7 +37,7 @@ import argparse
 import json
 import shutil
 import tempfile
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from lerobot_quest.data.pusht import PERTURBATION_LABELS, TRAIN_SEED_OFFSET
@@ -268,12 +268,7 @@ COMPARABLE = ("mode", "seed", "train_seed", "eval_seed", "frames", "video_backen
               "perturbation_labels", "tokenizer_epochs", "prior_epochs", "batch_size", "episodes", "episode_length",
               "curve_every")
 # What older files left out: the mode's fields, and --train-seed (files before it trained at SEED).
-DEFAULTS = {f.name: f.default for f in fields(Mode) if f.default is not MISSING} | {"train_seed": SEED}
-
-
-def value(meta: dict, key: str):
-    """A results file's `key`, or its default where the file is older than the field."""
-    return meta.get(key, DEFAULTS.get(key))
+value = harness.meta_reader(Mode, train_seed=SEED)
 
 
 def combine(paths: list[Path]) -> tuple[dict, dict]:
