@@ -59,10 +59,14 @@ def tiny_rvq(**overrides) -> ResidualVQTokenizerConfig:
     return ResidualVQTokenizerConfig(**{**sizes, **overrides})
 
 
+def cli_env() -> dict[str, str]:
+    """The environment of the console scripts the tests run: offline, rendering offscreen."""
+    return {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"}
+
+
 def run_cli(name: str, *args: str, check: bool = True, timeout: int = 600) -> subprocess.CompletedProcess:
     """Run a console script of this venv (lerobot-train, lerobot-eval, ...) in a fresh process."""
-    proc = subprocess.run([str(BIN / name), *args], capture_output=True, text=True, timeout=timeout,
-                          env={**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"})
+    proc = subprocess.run([str(BIN / name), *args], capture_output=True, text=True, timeout=timeout, env=cli_env())
     if check and proc.returncode != 0:
         raise AssertionError(f"{name} failed ({proc.returncode}):\n{proc.stderr[-6000:]}")
     return proc

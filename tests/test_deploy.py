@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import signal
 import socket
 import subprocess
@@ -21,7 +20,7 @@ import torch
 from lerobot.robots.config import RobotConfig
 from lerobot.robots.utils import make_robot_from_config
 from lerobot.utils.errors import DeviceNotConnectedError
-from tests.conftest import TINY_QUEST, TINY_VQBET, run_cli, tiny_fsq, tiny_rvq, train
+from tests.conftest import TINY_QUEST, TINY_VQBET, cli_env, run_cli, tiny_fsq, tiny_rvq, train
 
 from lerobot_quest.data.pusht import TRAIN_SEED_OFFSET, PushTExpert, Tee
 from lerobot_quest.envs.pusht import PUSHT_TASK, make_pusht_env, pusht_features
@@ -342,7 +341,7 @@ def test_async_round_trip_executes_action_chunks_of_both_policies(recorded_polic
     pusht_sim: the client streams observations, receives chunks and the robot executes them. Each simulated
     episode is one chunk long, so a reported episode is a whole chunk executed."""
     port = free_port()
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl", "PYTHONUNBUFFERED": "1"}
+    env = {**cli_env(), "PYTHONUNBUFFERED": "1"}
     server_log = tmp_path / "server.log"
     server = subprocess.Popen([sys.executable, "-m", "lerobot_quest.policy_server", f"--port={port}", "--fps=10",
                                "--inference_latency=0"], stdout=server_log.open("w"), stderr=subprocess.STDOUT,

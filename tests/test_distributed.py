@@ -4,7 +4,11 @@ group, the synchronised residual-VQ codebook updates, and the quantisers under a
 
 from __future__ import annotations
 
+import os
 import re
+import signal
+import subprocess
+import time
 import traceback
 import warnings
 from pathlib import Path
@@ -17,7 +21,7 @@ from safetensors.torch import load_file
 
 from lerobot_quest.modules.distributed import check_replicas
 from lerobot_quest.tokenizers import make_tokenizer
-from tests.conftest import (BIN, TINY_QUEST, TINY_VQBET, assert_evaluated, eval_on_metaworld, load_json, run_cli,
+from tests.conftest import (BIN, TINY_QUEST, TINY_VQBET, assert_evaluated, cli_env, eval_on_metaworld, load_json,
                             tiny_fsq, tiny_rvq)
 
 RANKS = 2
@@ -29,13 +33,43 @@ CLUSTER_SIZE = "layers.0._codebook.cluster_size"
 # ---- two-process lerobot-train runs ----------------------------------------------------------------------
 
 
-def torchrun_train(dataset: Path, output_dir: Path, *args: str) -> str:
+# torch's gloo teardown can deadlock once lerobot-train is done (pytorch/pytorch#56297): the DDP reducer, freed with
+# the GIL held, drops the last reference to the process group, whose destructor joins a worker thread that waits for
+# the GIL to free a finished collective's tensors. Seen in ~1 of 10 two-process runs on 2 busy cores, with LeRobot's
+# own policies too, always after "End of training" (every checkpoint written): such a run is stopped, not failed.
+EXIT_GRACE_S = 30
+
+
+def torchrun_train(dataset: Path, output_dir: Path, *args: str, timeout: float = 600) -> str:
     """Two-process CPU (gloo) lerobot-train on a free port; returns stdout + stderr of all ranks."""
-    proc = run_cli("torchrun", "--standalone", f"--nproc_per_node={RANKS}", str(BIN / "lerobot-train"),
-                   f"--dataset.repo_id=local/{dataset.name}", f"--dataset.root={dataset}",
-                   f"--output_dir={output_dir}", "--num_workers=0", "--batch_size=4", "--log_freq=1", "--seed=7",
-                   *args)
-    return proc.stdout + proc.stderr
+    log_path = output_dir.with_suffix(".log")
+    with log_path.open("w") as log:
+        proc = subprocess.Popen([str(BIN / "torchrun"), "--standalone", f"--nproc_per_node={RANKS}",
+                                 str(BIN / "lerobot-train"), f"--dataset.repo_id=local/{dataset.name}",
+                                 f"--dataset.root={dataset}", f"--output_dir={output_dir}", "--num_workers=0",
+                                 "--batch_size=4", "--log_freq=1", "--seed=7", *args],
+                                stdout=log, stderr=subprocess.STDOUT, env=cli_env(), start_new_session=True)
+    start, ended = time.monotonic(), None
+    try:
+        while proc.poll() is None:
+            now = time.monotonic()
+            if ended is None and "End of training" in log_path.read_text():
+                ended = now
+            if ended is not None and now - ended > EXIT_GRACE_S:
+                warnings.warn(f"torchrun lerobot-train did not exit {EXIT_GRACE_S} s after training ended (torch's "
+                              "gloo teardown deadlock); stopped", RuntimeWarning, stacklevel=2)
+                break
+            assert now - start < timeout, f"torchrun lerobot-train still running after {timeout} s:\n" + \
+                log_path.read_text()[-6000:]
+            time.sleep(1)
+        else:
+            assert proc.returncode == 0, f"torchrun lerobot-train failed ({proc.returncode}):\n" + \
+                log_path.read_text()[-6000:]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    return log_path.read_text()
 
 
 @pytest.mark.slow
