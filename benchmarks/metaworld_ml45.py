@@ -451,8 +451,8 @@ def combine(paths: list[Path]) -> tuple[dict, dict[str, dict]]:
             kept = group["runs"][group["pretrain_seeds"].index(seed)]
             joined = {key: max(kept["fewshot"].get(key, []), result["fewshot"].get(key, []), key=len)
                       for key in {**kept["fewshot"], **result["fewshot"]}}
-            reused = all(joined[key][:len(runs)] == runs for call in (kept, result)
-                         for key, runs in call["fewshot"].items())
+            reused = all(list(map(measured, joined[key][:len(runs)])) == list(map(measured, runs))
+                         for call in (kept, result) for key, runs in call["fewshot"].items())
             if kept["multitask"] != result["multitask"] or not reused:
                 raise SystemExit(f"--combine: {path} has {label} at pretraining seed {seed} again (an earlier file "
                                  "has other results for it)")
@@ -460,6 +460,11 @@ def combine(paths: list[Path]) -> tuple[dict, dict[str, dict]]:
     meta = {**first, "shots": max(shots, default=0), "peers": [g["peer"] for g in groups.values()],
             "budget": "each run's own (the tables)", "combined_from": [str(p) for p in paths]}
     return meta, groups
+
+
+def measured(run: dict) -> dict:
+    """A run's measurements, without how it was trained (wall time, paths): what a rerun of it reproduces."""
+    return {key: v for key, v in run.items() if key != "train"}
 
 
 def multitask_per_seed(group: dict) -> list[float]:
@@ -687,7 +692,8 @@ def run_peer(peer: str, mode: Mode, data: Path, work: Path, spe: int, jobs: int 
     """Multitask pretraining, then every few-shot run of every seed from its final checkpoint, `jobs` at once."""
     result = pretrain(peer, mode, data, work, spe)
     keys = finetune_keys(peer, mode)
-    pending = [(key, seed) for key in keys for seed in range(mode.seeds)] if mode.shots else []
+    # Seed by seed, every run of a seed together: a call stopped early leaves its variants paired on its first seeds.
+    pending = [(key, seed) for seed in range(mode.seeds) for key in keys] if mode.shots else []
     tune = functools.partial(finetune, peer, pretrained=Path(result["train"]["checkpoint"]), mode=mode, work=work)
     if jobs > 1 and pending:  # spawned: the parent holds torch's threads, which a forked child must not inherit
         with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"),
