@@ -72,10 +72,15 @@ def run_cli(name: str, *args: str, check: bool = True, timeout: int = 600) -> su
     return proc
 
 
+def train_args(dataset: Path, output_dir: Path) -> list[str]:
+    """lerobot-train flags of every test run (one process or several): the local dataset, a small batch, a log line a
+    step, a fixed seed."""
+    return [f"--dataset.repo_id=local/{dataset.name}", f"--dataset.root={dataset}", f"--output_dir={output_dir}",
+            "--num_workers=0", "--batch_size=4", "--log_freq=1", "--seed=7"]
+
+
 def train(dataset: Path, output_dir: Path, *args: str, check: bool = True) -> subprocess.CompletedProcess:
-    return run_cli("lerobot-train", f"--dataset.repo_id=local/{dataset.name}", f"--dataset.root={dataset}",
-                   f"--output_dir={output_dir}", "--num_workers=0", "--batch_size=4", "--log_freq=1",
-                   "--seed=7", *args, check=check)
+    return run_cli("lerobot-train", *train_args(dataset, output_dir), *args, check=check)
 
 
 @pytest.fixture(scope="session")

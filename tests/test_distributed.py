@@ -22,7 +22,7 @@ from safetensors.torch import load_file
 from lerobot_quest.modules.distributed import check_replicas
 from lerobot_quest.tokenizers import make_tokenizer
 from tests.conftest import (BIN, TINY_QUEST, TINY_VQBET, assert_evaluated, cli_env, eval_on_metaworld, load_json,
-                            tiny_fsq, tiny_rvq)
+                            tiny_fsq, tiny_rvq, train_args)
 
 RANKS = 2
 # State-dict keys of the first residual layer (the checkpoint layout, not the library's attributes).
@@ -45,9 +45,7 @@ def torchrun_train(dataset: Path, output_dir: Path, *args: str, timeout: float =
     log_path = output_dir.with_suffix(".log")
     with log_path.open("w") as log:
         proc = subprocess.Popen([str(BIN / "torchrun"), "--standalone", f"--nproc_per_node={RANKS}",
-                                 str(BIN / "lerobot-train"), f"--dataset.repo_id=local/{dataset.name}",
-                                 f"--dataset.root={dataset}", f"--output_dir={output_dir}", "--num_workers=0",
-                                 "--batch_size=4", "--log_freq=1", "--seed=7", *args],
+                                 str(BIN / "lerobot-train"), *train_args(dataset, output_dir), *args],
                                 stdout=log, stderr=subprocess.STDOUT, env=cli_env(), start_new_session=True)
     start, ended = time.monotonic(), None
     try:
