@@ -442,9 +442,20 @@ def time_select_action(policy, observations: list[dict[str, torch.Tensor]]) -> L
                    statistics.mean(queued_ms) if queued_ms else None, len(replan_ms), len(all_ms))
 
 
+def code_version() -> str | None:
+    """The checkout the benchmark runs from (`git describe --always --dirty`), None outside a git checkout: two runs
+    of one command on other code need not agree bit for bit (float rounding over thousands of steps)."""
+    try:
+        return subprocess.run(["git", "describe", "--always", "--dirty"], cwd=Path(__file__).parent, check=True,
+                              capture_output=True, text=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
 def machine_info(**settings) -> dict[str, object]:
     return {
         "date_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "code": code_version(),
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
         "nproc": os.cpu_count(),
@@ -493,6 +504,14 @@ def comparable_results(paths: list[Path], script: str, comparable: tuple[str, ..
     return loaded
 
 
+def combined_meta(paths: list[Path], loaded: list[dict], **fields: object) -> dict:
+    """The meta of a `--combine` table: the first file's machine, the code version where every file shares one,
+    `fields`, and `combined_from` naming the files."""
+    codes = {payload["meta"].get("code") for payload in loaded}
+    return {**loaded[0]["meta"], "code": codes.pop() if len(codes) == 1 else None, **fields,
+            "combined_from": [str(p) for p in paths]}
+
+
 def write_results(results_dir: Path, name: str, meta: dict, data: dict, markdown: str) -> None:
     """`<name>.json` (everything measured) and `<name>.md` (the tables) under `results_dir`."""
     results_dir.mkdir(parents=True, exist_ok=True)
@@ -521,4 +540,5 @@ def md_table(columns: list[str], rows: list[list[object]]) -> list[str]:
 
 def meta_line(meta: dict) -> str:
     return (f"{meta['date_utc']} · {meta['platform']} · processor `{meta['processor']}` · nproc {meta['nproc']} · "
-            f"torch {meta['torch']} ({meta['torch_threads']} threads) · lerobot {meta['lerobot']}")
+            f"torch {meta['torch']} ({meta['torch_threads']} threads) · lerobot {meta['lerobot']}"
+            + (f" · code `{meta['code']}`" if meta.get("code") else ""))

@@ -430,7 +430,6 @@ def combine(paths: list[Path]) -> tuple[dict, dict[str, dict]]:
     fine-tuned from it) is one run with the few-shot runs of both. Files measured on other demonstrations or
     episodes are refused, and so is a run twice with other results (the same peer, budget and pretraining seed)."""
     loaded = harness.comparable_results(paths, "metaworld_ml45.py", COMPARABLE, value)
-    first = loaded[0]["meta"]
     shots = {value(payload["meta"], "shots") for payload in loaded} - {0}
     if len(shots) > 1:
         raise SystemExit(f"--combine: the files' few-shot runs take {sorted(shots)} demonstrations; one table "
@@ -457,8 +456,8 @@ def combine(paths: list[Path]) -> tuple[dict, dict[str, dict]]:
                 raise SystemExit(f"--combine: {path} has {label} at pretraining seed {seed} again (an earlier file "
                                  "has other results for it)")
             kept["fewshot"] = joined
-    meta = {**first, "shots": max(shots, default=0), "peers": [g["peer"] for g in groups.values()],
-            "budget": "each run's own (the tables)", "combined_from": [str(p) for p in paths]}
+    meta = harness.combined_meta(paths, loaded, shots=max(shots, default=0), peers=[g["peer"] for g in groups.values()],
+                                 budget="each run's own (the tables)")
     return meta, groups
 
 

@@ -277,7 +277,6 @@ def combine(paths: list[Path]) -> tuple[dict, dict]:
     most epochs, the others kept as its `own_runs` (a run whose schedule fits a capped peer's budget: the targets
     compare it, not a checkpoint halfway through the longer schedule)."""
     loaded = harness.comparable_results(paths, "pusht.py", COMPARABLE, value)
-    first = loaded[0]["meta"]
     runs: dict[str, dict[str, dict[int, dict]]] = {}  # setting -> peer -> epochs -> result
     for path, payload in zip(paths, loaded):
         for setting, peers in payload["results"].items():
@@ -298,7 +297,7 @@ def combine(paths: list[Path]) -> tuple[dict, dict]:
             caps.setdefault(setting, {}).update({peer: cap for peer, cap in peers.items()
                                                  if str(cap) not in merged.get(setting, {}).get(peer, {})
                                                  .get("own_runs", {})})
-    meta = {**first, "settings": list(results), "max_epochs": caps, "combined_from": [str(p) for p in paths]}
+    meta = harness.combined_meta(paths, loaded, settings=list(results), max_epochs=caps)
     return meta, results
 
 

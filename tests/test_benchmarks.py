@@ -179,6 +179,9 @@ def test_metaworld_runs_of_separate_calls_are_grouped_over_their_pretraining_see
     assert "| quest_offset (3 + 6 epochs) | 0, 1 | 80.0, 90.0 | **85.0 ± 7.1** |" in report
     assert "| **overall** | 72.0 ± 2.8 |" in report and "| diffusion (3 epochs) | 0 | 30.0 | **30.0** |" in report
     assert "| quest_offset (3 + 6 epochs) multitask >= diffusion (3 epochs) + 10 points | 85.0 vs 30.0 | yes" in report
+    # The machine line names the checkout the files were measured on where they share one (`git describe`).
+    assert combined["code"] == meta["code"] and (f"code `{meta['code']}`" in report) == bool(meta["code"])
+    assert bench.combine([seed1, call("elsewhere", ["quest"], 50.0, code="other")])[0]["code"] is None
     monkeypatch.setattr(sys, "argv", ["metaworld_ml45.py", "--combine", str(seed0), str(seed1), str(tuned),
                                       str(variant), str(diffusion), "--name", "combined",
                                       "--results-dir", str(tmp_path / "out")])
