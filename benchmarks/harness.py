@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import ctypes
 import dataclasses
 import fcntl
 import hashlib
@@ -19,7 +18,6 @@ import os
 import platform
 import re
 import shutil
-import signal
 import statistics
 import subprocess
 import sys
@@ -32,6 +30,9 @@ from pathlib import Path
 
 import torch
 
+# die_with_parent: in a benchmark's pool workers and its lerobot-train children (preexec_fn), so that killing a
+# benchmark leaves nothing behind holding the cores.
+from lerobot_quest.data.expert import die_with_parent
 from lerobot_quest.envs.common import success_per_task  # noqa: F401  (the benchmarks' per-task success rates)
 
 RESULTS_DIR = Path(__file__).parent / "results"
@@ -134,17 +135,7 @@ class TrainResult:
     resumed_from: tuple[int, ...] = ()  # the checkpoints' steps it was resumed from after an interruption
 
 
-_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
-_prctl = ctypes.CDLL(None, use_errno=True).prctl if sys.platform == "linux" else None
 _PROGRESS_S = 30  # how often a run under way records its wall time, which an interruption would lose
-
-
-def die_with_parent() -> None:
-    """Have the kernel kill this process when its parent dies (Linux; elsewhere a no-op). Used in a benchmark's
-    pool workers and its lerobot-train children (preexec_fn), so that killing a benchmark leaves nothing behind
-    holding the cores."""
-    if _prctl is not None and _prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) != 0:
-        raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
 
 
 def set_aside(output_dir: Path, *files: Path) -> None:
@@ -235,14 +226,15 @@ def input_digests(policy_args: list[str]) -> dict[str, str]:
     return {path: hashlib.sha1(Path(path).read_bytes()).hexdigest()[:12] for path in files}
 
 
-def record(settings: dict, root: Path) -> tuple[Path, str | None]:
+def record(settings: dict, root: Path, workers: int = 1) -> tuple[Path, str | None]:
     """Scripted demonstrations (`lerobot-quest-generate` with `settings`, GenerateConfig's fields) at `root`, and
-    what the expert achieved where it reports it (PushT); the same recording in a kept `--work-dir` is reused.
-    A kept recording of other settings is refused, not recorded over: the runs beside it were trained on it, and
-    a later call would reuse them as if trained on the new one. A setting one side leaves out is GenerateConfig's
-    default (markers written before a field existed name only what they set)."""
+    what the expert achieved where it reports it (PushT, Kitchen, Ant); the same recording in a kept `--work-dir` is
+    reused. A kept recording of other settings is refused, not recorded over: the runs beside it were trained on
+    it, and a later call would reuse them as if trained on the new one. A setting one side leaves out is
+    GenerateConfig's default (markers written before a field existed name only what they set). `workers`: the
+    planning experts' processes (how it is recorded, not what)."""
+    from lerobot_quest.data.expert import ExpertReport
     from lerobot_quest.data.generate import GenerateConfig, generate
-    from lerobot_quest.data.pusht import ExpertReport
 
     defaults = {f.name: f.default for f in dataclasses.fields(GenerateConfig) if f.default is not dataclasses.MISSING}
     marker = root.parent / f"{root.name}.recorded.json"
@@ -257,7 +249,8 @@ def record(settings: dict, root: Path) -> tuple[Path, str | None]:
             raise SystemExit(f"{root} was recorded with {differ}, and what {root.parent} keeps was made from it: "
                              f"give another --work-dir (or remove {root} to record again)")
         report, start = ExpertReport(), time.perf_counter()
-        generate(GenerateConfig(**settings, root=root, repo_id=f"local/{root.name}", overwrite=True), report)
+        generate(GenerateConfig(**settings, root=root, repo_id=f"local/{root.name}", overwrite=True,
+                                workers=workers), report)
         expert = f"{report}, recorded in {(time.perf_counter() - start) / 60:.1f} min" if report.attempts else None
         marker.write_text(json.dumps({"settings": settings, "expert": expert}))
         return root, expert

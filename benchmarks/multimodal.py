@@ -26,7 +26,7 @@ import torch
 
 from lerobot_quest.data.generate import GenerateConfig, generate
 from lerobot_quest.envs.maze import MAZE_GOALS, MazeEnvConfig
-from lerobot_quest.envs.multigoal import goal_order_entropy, reach_fractions
+from lerobot_quest.envs.multigoal import goal_order_entropy, orders_from_flags, reach_fractions
 
 SEED = 0
 EVAL_SEED = 1000
@@ -54,25 +54,6 @@ MODES = {
 }
 
 
-def goal_orders(flags: torch.Tensor, episode_index: torch.Tensor, reached: list[int]) -> list[list[int]]:
-    """Per episode, the goals in the order their 'reached' flag first turned on (ties by goal index).
-
-    The goal that ends an episode never shows in a flag (the step that reaches it returns the next episode's
-    first observation, or none), so when `reached[i]` (the episode's goal count, e.g. its summed reward) says one
-    more goal was reached than the flags show, the one goal left is appended.
-    """
-    orders = []
-    for episode, count in zip(torch.unique(episode_index, sorted=True), reached, strict=True):
-        steps = flags[episode_index == episode] > 0.5
-        first = {g: int(torch.nonzero(steps[:, g])[0]) for g in range(N_GOALS) if steps[:, g].any()}
-        order = sorted(first, key=lambda g: (first[g], g))[:count]
-        missing = [g for g in range(N_GOALS) if g not in order]
-        if count == len(order) + 1 and len(missing) == 1:
-            order += missing
-        orders.append(order)
-    return orders
-
-
 def summary(orders: list[list[int]]) -> dict:
     return {"episodes": len(orders), "p": reach_fractions(orders, N_GOALS),
             "entropy_bits": goal_order_entropy(orders), "p4_entropy_bits": goal_order_entropy(orders, N_GOALS),
@@ -85,7 +66,7 @@ def demonstration_orders(dataset_root: Path) -> list[list[int]]:
 
     data = LeRobotDataset(f"local/{dataset_root.name}", root=dataset_root).hf_dataset.with_format("torch")[:]
     n_episodes = len(torch.unique(data["episode_index"]))
-    return goal_orders(data[ENV_STATE], data["episode_index"], [N_GOALS] * n_episodes)
+    return orders_from_flags(data[ENV_STATE].numpy(), data["episode_index"].numpy(), [N_GOALS] * n_episodes)
 
 
 def markdown(meta: dict, mode: Mode, demos: dict, results: dict) -> str:
@@ -177,8 +158,8 @@ def main() -> None:
             info = harness.evaluate(trained.checkpoint, env, mode.episodes, batch_size=min(mode.episodes, 10),
                                     seed=EVAL_SEED, episode_data=True)
             episodes = info["episodes"]
-            orders = goal_orders(episodes[ENV_STATE], episodes["episode_index"],
-                                 [round(ep["sum_reward"]) for ep in info["per_episode"]])
+            orders = orders_from_flags(episodes[ENV_STATE].numpy(), episodes["episode_index"].numpy(),
+                                       [round(ep["sum_reward"]) for ep in info["per_episode"]])
             results[peer] = {"train": vars(trained), "metrics": summary(orders), "orders": orders}
         harness.write_results(args.results_dir, "multimodal", meta, {"demonstrations": demos, "results": results},
                               markdown(meta, mode, demos, results))

@@ -574,6 +574,38 @@ def test_generate_refuses_an_obs_type_its_env_has_not(env, obs_type, tmp_path, m
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("env, obs_type", [("kitchen", "pixels_agent_pos"), ("ant_multimodal", "pixels_robot_state")])
+def test_generate_refuses_an_obs_type_the_planning_experts_env_has_not(env, obs_type, tmp_path, monkeypatch):
+    root = tmp_path / "data"
+    monkeypatch.setattr(sys, "argv", ["lerobot-quest-generate", f"--env={env}", f"--obs_type={obs_type}",
+                                      f"--root={root}"])
+    with pytest.raises(SystemExit, match=re.escape(f"--obs_type of --env={env} must be one of")):
+        generate_main()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_generate_refuses_an_unknown_kitchen_task_naming_the_flag_and_the_choices(tmp_path, monkeypatch):
+    root = tmp_path / "data"
+    monkeypatch.setattr(sys, "argv", ["lerobot-quest-generate", "--env=kitchen", "--tasks=[microwave,oven]",
+                                      f"--root={root}"])
+    with pytest.raises(SystemExit, match=r"lerobot-quest-generate: --tasks: env.tasks must be distinct names from "
+                                         r"\['microwave', .*got \['microwave', 'oven'\]"):
+        generate_main()
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("env", ["kitchen", "ant_multimodal"])
+def test_generate_keeps_an_existing_root_and_plays_no_attempt(env, tmp_path, monkeypatch):
+    """Refused before the expert plays anything or an attempts folder appears beside the dataset."""
+    root = small_dataset(tmp_path / "data")
+    before = snapshot(root)
+    monkeypatch.setattr(sys, "argv", ["lerobot-quest-generate", f"--env={env}", f"--root={root}"])
+    with pytest.raises(SystemExit, match=re.escape(f"lerobot-quest-generate: dataset root {root} already exists")):
+        generate_main()
+    assert snapshot(root) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["data"]
+
+
 # ---- the real CLIs -------------------------------------------------------------------------------------------------
 
 @pytest.mark.slow

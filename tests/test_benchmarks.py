@@ -436,18 +436,6 @@ def test_a_killed_benchmark_takes_its_children_with_it(tmp_path):
     assert not _alive(child)
 
 
-def test_goal_orders_read_off_the_reached_flags():
-    sys.path.insert(0, str(BENCHMARKS))
-    import torch
-    from multimodal import goal_orders
-
-    flags = torch.tensor([[0, 0, 0, 0], [0, 1, 0, 0], [0, 1, 0, 1], [1, 1, 0, 1],  # episode 0: 1, 3, 0, then 2
-                          [0, 0, 0, 0], [0, 0, 1, 0]], dtype=torch.float32)      # episode 1: 2 only
-    episodes = torch.tensor([0, 0, 0, 0, 1, 1])
-    assert goal_orders(flags, episodes, [4, 1]) == [[1, 3, 0, 2], [2]]
-    assert goal_orders(flags, episodes, [3, 1]) == [[1, 3, 0], [2]]
-
-
 @pytest.mark.slow
 def test_pusht_benchmark_smoke(tmp_path):
     """Both settings, our two-stage peers and LeRobot's vqbet, one 5-step episode each (the numbers are not

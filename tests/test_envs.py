@@ -16,11 +16,12 @@ from lerobot.envs.factory import make_env
 
 from lerobot_quest.data.generate import GenerateConfig, generate
 from lerobot_quest.envs.ant import ANT_GOALS, AntMultimodalEnvConfig, ant_features
-from lerobot_quest.envs.kitchen import KitchenEnvConfig, kitchen_features
+from lerobot_quest.envs.kitchen import KITCHEN_TASKS, KitchenEnvConfig, kitchen_features, task_distances
 from lerobot_quest.envs.maze import MAZE_FPS, MAZE_GOALS, MazeEnvConfig, maze_features
 from lerobot_quest.envs.metaworld import (AUTHORS_CORNER2_POS, MetaWorldStateEnvConfig, metaworld_features,
                                           task_description)
-from lerobot_quest.envs.multigoal import GoalProgress, goal_order_entropy, points_within, reach_fractions
+from lerobot_quest.envs.multigoal import (GoalProgress, goal_order_entropy, orders_from_flags, points_within,
+                                         reach_fractions)
 from tests.conftest import TINY_QUEST, assert_evaluated, load_json, run_cli, train
 
 
@@ -104,6 +105,19 @@ def test_goal_order_entropy_and_reach_fractions():
         goal_order_entropy(orders, length=0)
 
 
+def test_goal_orders_read_off_the_reached_flags():
+    flags = np.array([[0, 0, 0, 0], [0, 1, 0, 0], [0, 1, 0, 1], [1, 1, 0, 1],  # episode 0: 1, 3, 0, then 2
+                      [0, 0, 0, 0], [0, 0, 1, 0]], dtype=np.float32)          # episode 1: 2, then 0 or 1 or 3
+    episodes = np.array([0, 0, 0, 0, 1, 1])
+    assert orders_from_flags(flags, episodes, [4, 1]) == [[1, 3, 0, 2], [2]]
+    assert orders_from_flags(flags, episodes, [3, 1]) == [[1, 3, 0], [2]]
+    # A last goal that the flags cannot show: the only one left, else the nearest at the last frame, else unknown.
+    assert orders_from_flags(flags, episodes, [4, 2]) == [[1, 3, 0, 2], [2]]
+    distances = np.ones((6, 4))
+    distances[5, 3] = 0.1
+    assert orders_from_flags(flags, episodes, [4, 2], distances) == [[1, 3, 0, 2], [2, 3]]
+
+
 # --- the envs through make_env ---------------------------------------------------------------------------------
 
 def test_maze_goals_reached_by_placing_the_ball():
@@ -173,9 +187,34 @@ def test_kitchen_tasks_completed_by_setting_joints():
     vec.close()
 
 
+def test_kitchen_split_state_and_the_task_check_on_observed_states():
+    """environment_state_agent_pos gives the same 30 numbers as the robot's 9 and the objects' 21 (LeRobot's
+    diffusion and ACT need an environment state); `task_distances` judges a task on them as the env does."""
+    from gymnasium_robotics.envs.franka_kitchen.kitchen_env import OBS_ELEMENT_GOALS, OBS_ELEMENT_INDICES
+
+    cfg = KitchenEnvConfig(obs_type="environment_state_agent_pos", episode_length=3)
+    assert cfg.features["agent_pos"].shape == (9,) and cfg.features["environment_state"].shape == (21,)
+    features = kitchen_features("environment_state_agent_pos")
+    assert features["observation.state"]["shape"] == (9,)
+    assert features["observation.environment_state"]["shape"] == (21,)
+    vec, env = single_env(cfg)
+    obs, _ = env.reset(seed=0)
+    state = np.concatenate([obs["agent_pos"], obs["environment_state"]])
+    np.testing.assert_allclose(state, env._env.data.qpos, atol=1e-2)
+    assert (task_distances(state[None]) > 1).all()  # nothing done at the reset
+    qpos = env._env.data.qpos.copy()
+    qpos[OBS_ELEMENT_INDICES["light switch"]] = OBS_ELEMENT_GOALS["light switch"]
+    env.set_joint_positions(qpos)
+    obs, reward, *_ = env.step(np.zeros(9))
+    done = task_distances(np.concatenate([obs["agent_pos"], obs["environment_state"]])[None])[0] < 1
+    assert reward == 1.0 and done.tolist() == [task == "light switch" for task in KITCHEN_TASKS]
+    vec.close()
+
+
 @pytest.mark.parametrize("cfg_cls, kwargs, message", [
     (KitchenEnvConfig, {"tasks": ["microwave", "fridge"]}, "env.tasks"),
     (KitchenEnvConfig, {"tasks": []}, "env.tasks"),
+    (KitchenEnvConfig, {"obs_type": "pixels_agent_pos"}, "env.obs_type"),
     (MazeEnvConfig, {"obs_type": "rgb"}, "env.obs_type"),
     (AntMultimodalEnvConfig, {"obs_type": "pixels"}, "env.obs_type"),
     (MetaWorldStateEnvConfig, {"obs_type": "pixels_agent_pos"}, "env.obs_type"),

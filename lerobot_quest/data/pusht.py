@@ -23,12 +23,10 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
+from lerobot_quest.data.expert import TRAIN_SEED_OFFSET, Attempt, ExpertReport
 from lerobot_quest.data.writer import Frame
 from lerobot_quest.envs.pusht import PUSHT_TASK, make_pusht_env
 
-# Reset seeds of generated episodes start here: `lerobot-eval` draws its episodes from --seed (1000 by default)
-# upwards, so demonstrations never share an initial state with an evaluation of fewer than ~10^6 episodes.
-TRAIN_SEED_OFFSET = 1_000_000
 GOAL_POSE = np.array([256.0, 256.0, np.pi / 4])  # gym-pusht's fixed goal (x, y, angle)
 AGENT_RADIUS = 15.0
 CLEARANCE = AGENT_RADIUS + 3.0  # how far from the T's outline a push starts and a walk stays
@@ -337,25 +335,6 @@ class PushTExpert:
         return np.asarray(path[-1], float)
 
 
-@dataclass
-class ExpertReport:
-    """What the expert achieved over every attempt (kept or not)."""
-
-    attempts: int = 0
-    successes: int = 0
-    coverage_sum: float = 0.0
-
-    def add(self, success: bool, coverage: float) -> None:
-        self.attempts += 1
-        self.successes += int(success)
-        self.coverage_sum += coverage
-
-    def __str__(self) -> str:
-        return (f"pusht expert: {self.successes}/{self.attempts} episodes successful "
-                f"({100 * self.successes / max(1, self.attempts):.1f} %), mean final coverage "
-                f"{self.coverage_sum / max(1, self.attempts):.3f}")
-
-
 def _frame(obs: dict, action: np.ndarray, reward: float, success: bool) -> Frame:
     frame: Frame = {"observation.state": obs["agent_pos"].astype(np.float32), "action": action,
                     "next.reward": np.array([reward], np.float32), "next.done": np.array([success]),
@@ -380,7 +359,7 @@ def pusht_episodes(n_episodes: int, seed: int, noise: float, episode_length: int
         raise ValueError(f"--noise for pusht is the fraction of perturbation steps, in [0, 1); got {noise}")
     if perturbation_labels not in PERTURBATION_LABELS:
         raise ValueError(f"--perturbation_labels must be one of {PERTURBATION_LABELS}, got {perturbation_labels!r}")
-    report = report if report is not None else ExpertReport()
+    report = report if report is not None else ExpertReport(score="final coverage")
     rng = np.random.default_rng(seed)
     env = make_pusht_env(obs_type, episode_length)
     tee = Tee.from_gym_pusht()
@@ -403,7 +382,7 @@ def pusht_episodes(n_episodes: int, seed: int, noise: float, episode_length: int
             obs, coverage = next_obs, float(info["coverage"])
             if success or truncated:
                 break
-        report.add(bool(success), coverage)
+        report.add(Attempt(bool(success), coverage), kept=bool(success))
         if success:
             kept += 1
             progress.update(1)

@@ -9,6 +9,10 @@ Dataset / observation layout (what the converters write and this env returns):
   (which entries each task is judged on) index this vector.
 - `action` float32 (9,): joint velocity targets of the 7 arm joints and the 2 fingers, in [-1, 1].
 - `observation.image` uint8 (H, W, 3), only with `obs_type=pixels_state`.
+- With `obs_type=environment_state_agent_pos` (named as LeRobot's PushT names its state setting) the same 30
+  numbers come split: `observation.state` (9,) the robot joints, `observation.environment_state` (21,) the object
+  joints. LeRobot's diffusion and ACT refuse inputs with neither a camera nor an environment state, so this is
+  the layout they can train on from the state alone.
 
 The control period is 0.08 s (12.5 Hz, frame_skip 40 x 2 ms). LeRobotDataset stores fps as an int, so datasets
 say `KITCHEN_FPS` = 12 (FrankaKitchen-v1's own `render_fps`); the policies index frames, not seconds, so the
@@ -28,8 +32,8 @@ from lerobot.configs.types import PolicyFeature
 from lerobot.envs.configs import EnvConfig
 
 from lerobot_quest.envs.arena import fast_render_settings
-from lerobot_quest.envs.common import (FEATURES_MAP, check_obs_type, clipped_action, env_policy_features, image_feature,
-                                       import_gymnasium_robotics, make_vector_env)
+from lerobot_quest.envs.common import (FEATURES_MAP, OBS_TYPES, check_obs_type, clipped_action, env_policy_features,
+                                       image_feature, import_gymnasium_robotics, make_vector_env)
 from lerobot_quest.envs.multigoal import GoalProgress
 
 KITCHEN_FPS = 12
@@ -50,6 +54,9 @@ KITCHEN_OBS59_OBJECT_QPOS = slice(18, 39)
 KITCHEN_TASKS = ("microwave", "kettle", "light switch", "slide cabinet", "hinge cabinet", "top burner",
                  "bottom burner")
 KITCHEN_DEFAULT_IMAGE_SIZE = 112  # VQ-BeT's image-kitchen resolution
+KITCHEN_SPLIT_STATE = "environment_state_agent_pos"  # robot joints as the state, object joints as the env state
+KITCHEN_OBS_TYPES = (*OBS_TYPES, KITCHEN_SPLIT_STATE)
+KITCHEN_ROBOT_DIM = len(KITCHEN_ROBOT_NAMES)  # 9
 DEFAULT_EPISODE_LENGTH = 280  # FrankaKitchen-v1's and VQ-BeT's limit
 
 
@@ -59,12 +66,17 @@ def kitchen_task_description(tasks: Sequence[str] = KITCHEN_TASKS) -> str:
 
 
 def kitchen_features(obs_type: str = "state", image_size: int = KITCHEN_DEFAULT_IMAGE_SIZE) -> dict:
-    """LeRobotDataset features of a kitchen dataset (`obs_type` "state" or "pixels_state")."""
-    check_obs_type(obs_type)
+    """LeRobotDataset features of a kitchen dataset (`obs_type` one of `KITCHEN_OBS_TYPES`)."""
+    check_obs_type(obs_type, KITCHEN_OBS_TYPES)
     features = {
         "observation.state": {"dtype": "float32", "shape": (KITCHEN_STATE_DIM,), "names": KITCHEN_STATE_NAMES},
         "action": {"dtype": "float32", "shape": (KITCHEN_ACTION_DIM,), "names": KITCHEN_ROBOT_NAMES},
     }
+    if obs_type == KITCHEN_SPLIT_STATE:
+        features["observation.state"] = {"dtype": "float32", "shape": (KITCHEN_ROBOT_DIM,),
+                                         "names": KITCHEN_ROBOT_NAMES}
+        features["observation.environment_state"] = {"dtype": "float32", "shape": (len(KITCHEN_OBJECT_NAMES),),
+                                                     "names": KITCHEN_OBJECT_NAMES}
     if obs_type == "pixels_state":
         features["observation.image"] = image_feature(image_size, image_size)
     return features
@@ -78,7 +90,7 @@ class KitchenStateEnv(gym.Env):
     def __init__(self, tasks: Sequence[str] = KITCHEN_TASKS, obs_type: str = "state",
                  episode_length: int = DEFAULT_EPISODE_LENGTH, image_size: int = KITCHEN_DEFAULT_IMAGE_SIZE):
         super().__init__()
-        check_obs_type(obs_type)
+        check_obs_type(obs_type, KITCHEN_OBS_TYPES)
         self.tasks = check_tasks(tasks)
         self.obs_type = obs_type
         self.task_description = kitchen_task_description(self.tasks)
@@ -92,6 +104,9 @@ class KitchenStateEnv(gym.Env):
         self.progress = GoalProgress(len(self.tasks))
         self._steps = 0
         spaces_dict = {"agent_pos": spaces.Box(-np.inf, np.inf, (KITCHEN_STATE_DIM,), np.float64)}
+        if obs_type == KITCHEN_SPLIT_STATE:
+            spaces_dict = {"agent_pos": spaces.Box(-np.inf, np.inf, (KITCHEN_ROBOT_DIM,), np.float64),
+                           "environment_state": spaces.Box(-np.inf, np.inf, (len(KITCHEN_OBJECT_NAMES),), np.float64)}
         if obs_type == "pixels_state":
             spaces_dict["pixels"] = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
         self.observation_space = spaces.Dict(spaces_dict)
@@ -100,6 +115,8 @@ class KitchenStateEnv(gym.Env):
     def _observation(self, raw: dict) -> dict[str, np.ndarray]:
         obs59 = raw["observation"]
         obs = {"agent_pos": np.concatenate([obs59[KITCHEN_OBS59_ROBOT_QPOS], obs59[KITCHEN_OBS59_OBJECT_QPOS]])}
+        if self.obs_type == KITCHEN_SPLIT_STATE:
+            obs = {"agent_pos": obs59[KITCHEN_OBS59_ROBOT_QPOS], "environment_state": obs59[KITCHEN_OBS59_OBJECT_QPOS]}
         if self.obs_type == "pixels_state":
             obs["pixels"] = self.render()
         return obs
@@ -134,6 +151,19 @@ class KitchenStateEnv(gym.Env):
         self._env.close()
 
 
+def task_distances(states: np.ndarray, tasks: Sequence[str] = KITCHEN_TASKS) -> np.ndarray:
+    """(T, 30) observed states -> (T, len(tasks)): each task's distance to its goal as a fraction of the env's
+    completion threshold (< 1: complete), by FrankaKitchen-v1's own criterion (`OBS_ELEMENT_INDICES` of the
+    state, `OBS_ELEMENT_GOALS`, `BONUS_THRESH`). Observed states carry the env's observation noise (at most
+    5e-5 on the objects), so a distance within that of 1 may judge otherwise than the env did."""
+    import_gymnasium_robotics("kitchen")
+    from gymnasium_robotics.envs.franka_kitchen.kitchen_env import BONUS_THRESH, OBS_ELEMENT_GOALS, OBS_ELEMENT_INDICES
+
+    states = np.asarray(states, dtype=np.float64)
+    return np.stack([np.linalg.norm(states[:, OBS_ELEMENT_INDICES[task]] - OBS_ELEMENT_GOALS[task], axis=1)
+                     for task in check_tasks(tasks)], axis=1) / BONUS_THRESH
+
+
 def check_tasks(tasks: Sequence[str]) -> tuple[str, ...]:
     """The requested kitchen tasks, validated (a non-empty subset of `KITCHEN_TASKS`, no repeats)."""
     tasks = tuple(tasks)
@@ -152,7 +182,8 @@ class KitchenEnvConfig(EnvConfig):
     fps: int = KITCHEN_FPS
     # Steps (0.08 s each) before an episode is cut off.
     episode_length: int = DEFAULT_EPISODE_LENGTH
-    # "state": the 30-d joint positions; "pixels_state": also a camera image (shadows and reflections off).
+    # "state": the 30-d joint positions; "pixels_state": also a camera image (shadows and reflections off);
+    # "environment_state_agent_pos": the same 30 split into the robot's 9 (state) and the objects' 21 (env state).
     obs_type: str = "state"
     # Size of the rendered frames (eval videos, and the camera with obs_type: pixels_state).
     image_size: int = KITCHEN_DEFAULT_IMAGE_SIZE
@@ -161,7 +192,10 @@ class KitchenEnvConfig(EnvConfig):
 
     def __post_init__(self) -> None:
         check_tasks(self.tasks)
-        self.features = env_policy_features(KITCHEN_ACTION_DIM, KITCHEN_STATE_DIM, 0, self.obs_type, self.image_size)
+        split = self.obs_type == KITCHEN_SPLIT_STATE
+        self.features = env_policy_features(KITCHEN_ACTION_DIM, KITCHEN_ROBOT_DIM if split else KITCHEN_STATE_DIM,
+                                            len(KITCHEN_OBJECT_NAMES) if split else 0, self.obs_type,
+                                            self.image_size, KITCHEN_OBS_TYPES)
 
     @property
     def gym_kwargs(self) -> dict:

@@ -92,6 +92,31 @@ def goal_order_entropy(orders: Sequence[Sequence[Hashable]], length: int | None 
     return float(max(0.0, -(p * np.log2(p)).sum()))
 
 
+def orders_from_flags(flags: np.ndarray, episode_index: np.ndarray, reached: Sequence[int],
+                      distances: np.ndarray | None = None) -> list[list[int]]:
+    """Per episode, the goals in the order their 'reached' flag (a (T, n_goals) array over the frames' observations)
+    first turned on (ties by goal index); `episode_index` (T,) names each frame's episode, in sorted order.
+
+    The goal that ends an episode never shows in a flag (the step that reaches it returns no observation that is
+    recorded), so when `reached[i]` (the episode's goal count, e.g. its summed reward) says one more goal was
+    reached than the flags show, the goal left is appended: the only one, or the one nearest at the episode's last
+    frame by `distances` ((T, n_goals), each goal's distance to being reached); without them the order stops short.
+    """
+    flags, episode_index = np.asarray(flags) > 0.5, np.asarray(episode_index)
+    n_goals = flags.shape[1]
+    orders = []
+    for episode, count in zip(np.unique(episode_index), reached, strict=True):
+        rows = np.flatnonzero(episode_index == episode)
+        steps = flags[rows]
+        first = {g: int(np.flatnonzero(steps[:, g])[0]) for g in range(n_goals) if steps[:, g].any()}
+        order = sorted(first, key=lambda g: (first[g], g))[:count]
+        missing = [g for g in range(n_goals) if g not in order]
+        if count == len(order) + 1 and (len(missing) == 1 or distances is not None):
+            order.append(min(missing, key=lambda g: distances[rows[-1], g]) if len(missing) > 1 else missing[0])
+        orders.append(order)
+    return orders
+
+
 def goal_observation_space(state_dim: int, n_goals: int, obs_type: str, image_size: int) -> spaces.Dict:
     """agent_pos, the reached-goal flags (environment_state) and, with `pixels_state`, the camera."""
     spaces_dict = {

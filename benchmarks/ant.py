@@ -1,0 +1,44 @@
+"""Multimodal Ant: quest and quest_vqbet against LeRobot's diffusion and ACT (VQ-BeT's protocol).
+
+The demonstrations are our model-predictive expert's (`lerobot-quest-generate --env=ant_multimodal`: the four
+corners in one of the 24 orders drawn uniformly per episode); every peer trains on the same ones for the same
+epochs and is evaluated by LeRobot's evaluator on `--env.type=ant_multimodal` (1200 steps) on the same seeded
+episodes. The goal order is read off the reached-goal flags the env observes.
+
+    .venv/bin/python benchmarks/ant.py --work-dir /work/bench_ant --record-only    # the demonstrations (~1 h)
+    .venv/bin/python benchmarks/ant.py --work-dir /work/bench_ant --peers quest_vqbet --only-seeds 0
+
+Writes benchmarks/results/ant[_<mode>].{md,json,png} and <name>_curve.png (benchmarks/suite.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from kitchen import ACT, DIFFUSION, PRESETS
+from suite import Budget, Spec, main
+
+from lerobot_quest.envs.ant import ANT_EPISODE_LENGTH, ANT_GOALS, AntMultimodalEnvConfig
+
+PEERS = {"quest": (f"--policy=include {PRESETS / 'quest_cpu.yaml'}",),
+         "quest_vqbet": (f"--policy=include {PRESETS / 'quest_vqbet_ant.yaml'}",),
+         "diffusion": DIFFUSION, "act": ACT}
+MODES = {"quick": Budget(demos=200, epochs=10, tokenizer_epochs=2, batch_size=64, episodes=50, curve_every=2,
+                         record_workers=2)}
+
+
+def goal_flags(columns: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The env's reached-goal flags, and each corner's distance from the torso."""
+    xy = columns["observation.state"][:, :2]
+    return columns["observation.environment_state"], np.linalg.norm(xy[:, None] - np.array(ANT_GOALS)[None], axis=2)
+
+
+SPECS = {"ant": Spec(name="ant", title="Multimodal Ant", recipe={"env": "ant_multimodal", "seed": 0},
+                     episode_length=ANT_EPISODE_LENGTH,
+                     env=lambda length: AntMultimodalEnvConfig(episode_length=length), peers=PEERS, modes=MODES,
+                     goals=goal_flags, n_goals=4,
+                     # VQ-BeT paper Table 2 (unconditional); Table 9: VQ-BeT's p4-entropy 4.20 bits.
+                     paper={"VQ-BeT": 3.22, "DiffusionPolicy-T": 2.90, "DiffusionPolicy-C": 3.12, "BeT": 2.73},
+                     target=2.8)}
+
+if __name__ == "__main__":
+    main(SPECS, __doc__)

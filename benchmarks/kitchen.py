@@ -1,0 +1,70 @@
+"""Franka Kitchen, state and image: quest and quest_vqbet against LeRobot's diffusion and ACT (VQ-BeT's protocol).
+
+The demonstrations are our scripted expert's (`lerobot-quest-generate --env=kitchen`: 4 of the 7 tasks, in one of
+the 840 orders drawn uniformly per episode); every peer trains on the same ones for the same epochs and is
+evaluated by LeRobot's evaluator on `--env.type=kitchen` (all seven tasks scored, as VQ-BeT evaluates) on the same
+seeded episodes, as long as the recording's. The state setting records the 30 joint positions split into the
+robot's (`observation.state`) and the objects' (`observation.environment_state`): LeRobot's diffusion and ACT refuse
+inputs with neither an environment state nor a camera. The image setting adds the 112x112 camera to the 30-d state
+(VQ-BeT's image Kitchen), from the same episodes (the expert reads the simulator, never the camera).
+
+    .venv/bin/python benchmarks/kitchen.py --work-dir /work/bench_kitchen                    # state, quick
+    .venv/bin/python benchmarks/kitchen.py --setting kitchen_image --work-dir /work/bench_kitchen
+    .venv/bin/python benchmarks/kitchen.py --work-dir W --peers quest_vqbet --only-seeds 0   # a piece of it
+
+Writes benchmarks/results/<setting>[_<mode>].{md,json,png} and <name>_curve.png (benchmarks/suite.py).
+"""
+
+from __future__ import annotations
+
+import harness
+import numpy as np
+from suite import Budget, Spec, main
+
+from lerobot_quest.data.kitchen import KITCHEN_EPISODE_LENGTH
+from lerobot_quest.envs.kitchen import KITCHEN_SPLIT_STATE, KitchenEnvConfig, task_distances
+
+PRESETS = harness.CONFIGS / "policy"
+# LeRobot's peers as benchmarks/pusht.py configures them (diffusion's CPU-sized U-Net, ACT at half its width).
+DIFFUSION = ("--policy.type=diffusion", "--policy.n_obs_steps=2", "--policy.horizon=16", "--policy.n_action_steps=8",
+             "--policy.drop_n_last_frames=7", *harness.DIFFUSION_CPU_ARGS)
+ACT = ("--policy.type=act", "--policy.chunk_size=16", "--policy.n_action_steps=8", "--policy.dim_model=256",
+       "--policy.dim_feedforward=1600", "--policy.n_encoder_layers=2", "--policy.n_vae_encoder_layers=2")
+CAMERA = ("--policy.pretrained_backbone_weights=null",)  # nothing downloaded: a ResNet-18 from scratch
+PEERS = {"quest": (f"--policy=include {PRESETS / 'quest_cpu.yaml'}",),
+         "quest_vqbet": (f"--policy=include {PRESETS / 'quest_vqbet_kitchen.yaml'}",),
+         "diffusion": DIFFUSION, "act": ACT}
+IMAGE_PEERS = {**PEERS, "diffusion": (*DIFFUSION, *CAMERA, "--policy.use_group_norm=true",
+                                      "--policy.crop_shape=[100,100]"), "act": (*ACT, *CAMERA)}
+MODES = {"quick": Budget(demos=200, epochs=10, tokenizer_epochs=2, batch_size=64, episodes=50, curve_every=2)}
+# VQ-BeT paper Table 2 (unconditional, 566 human demonstrations); Table 9: VQ-BeT's p4-entropy 4.07 (image 3.32) bits.
+PAPER = {"VQ-BeT": 3.66, "DiffusionPolicy-T": 3.44, "DiffusionPolicy-C": 2.62, "BeT": 3.07}
+PAPER_IMAGE = {"VQ-BeT": 2.98, "DiffusionPolicy-T": 3.01, "DiffusionPolicy-C": 3.11, "BeT": 2.48}
+
+
+def task_flags(columns: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Each of the seven tasks judged by the env's own criterion on the frames' 30 joint positions."""
+    state = columns["observation.state"]
+    if "observation.environment_state" in columns:
+        state = np.concatenate([state, columns["observation.environment_state"]], axis=1)
+    distances = task_distances(state)
+    return distances < 1.0, distances
+
+
+def spec(name: str, obs_type: str, peers: dict, paper: dict, title: str) -> Spec:
+    return Spec(name=name, title=title, recipe={"env": "kitchen", "obs_type": obs_type, "seed": 0},
+                episode_length=KITCHEN_EPISODE_LENGTH,
+                env=lambda length: KitchenEnvConfig(obs_type=obs_type, episode_length=length),
+                peers=peers, modes=MODES, goals=task_flags, n_goals=4, paper=paper, target=3.0,
+                notes=f"Episodes of {KITCHEN_EPISODE_LENGTH} steps, recording and evaluation alike (the env's "
+                      "default 280 cuts the expert short in about half of its 4-task episodes).")
+
+
+SPECS = {
+    "kitchen_state": spec("kitchen_state", KITCHEN_SPLIT_STATE, PEERS, PAPER, "Franka Kitchen, state"),
+    "kitchen_image": spec("kitchen_image", "pixels_state", IMAGE_PEERS, PAPER_IMAGE,
+                          "Franka Kitchen, image (112x112 camera + 30-d state)"),
+}
+
+if __name__ == "__main__":
+    main(SPECS, __doc__)

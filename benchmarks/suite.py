@@ -1,0 +1,299 @@
+"""Benchmarks written as specs: what to record, which peers with which flags, the budgets, the evaluation env and
+what to read off its episodes. `main(specs)` runs one: it records the demonstrations (`lerobot-quest-generate`),
+trains every peer from every seed with the real `lerobot-train`, evaluates the curve checkpoints with LeRobot's
+evaluator on the same seeded episodes, and writes `results/<name>.{json,md}`, `<name>.png` and `<name>_curve.png`.
+
+The metrics are VQ-BeT's for its multimodal benchmarks (paper §4.3, Tables 2 and 9): the expected number of the
+demonstrations' tasks (or goals) completed, p1..pn (the fraction of episodes that completed at least k), and the
+pn-entropy of the order they were completed in, per seed, with the mean and standard deviation over seeds; the
+demonstrations' own numbers sit beside them. A kept `--work-dir` reuses the recording, every finished run and
+evaluation, and resumes an interrupted recording or training run, so a benchmark longer than a session runs in
+pieces (`--peers`, `--seeds` and `--evaluate-saved` pick a piece).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import statistics
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import harness
+import numpy as np
+
+from lerobot_quest.envs.multigoal import goal_order_entropy, orders_from_flags
+
+EVAL_SEED = 1000
+# The two-stage peers: their first `tokenizer_epochs` train the action tokenizer, the others train for all epochs.
+TWO_STAGE = ("quest", "quest_vqbet")
+OURS = TWO_STAGE
+
+
+@dataclass(frozen=True)
+class Budget:
+    """A benchmark mode: every number can be overridden on the command line (`--epochs 10`)."""
+
+    demos: int
+    epochs: int  # every peer's, the two-stage peers' tokenizer epochs included
+    tokenizer_epochs: int
+    batch_size: int
+    episodes: int  # evaluation episodes per checkpoint, from seeds EVAL_SEED, EVAL_SEED + 1, ...
+    curve_every: int  # epochs between evaluated checkpoints (0: the last only)
+    seeds: int = 3  # lerobot-train seeds 0, 1, ... per peer
+    eval_batch: int = 10
+    save_every: int = 0  # epochs between checkpoints (0: curve_every's), so a slow run stopped early loses less
+    num_workers: int = 1  # lerobot-train's data loader processes
+    record_workers: int = 1  # expert processes while recording
+    eval_length: int = 0  # steps of an evaluation episode (0: the recording's; less only for a smoke test)
+
+
+# Goal flags from the episode columns (observation features as numpy arrays, by key): (flags (T, n), distances
+# (T, n): how far each goal is from being reached, for the one an episode's last step reaches).
+GoalReader = Callable[[dict[str, np.ndarray]], tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass(frozen=True)
+class Spec:
+    name: str  # results file stem
+    title: str
+    recipe: dict  # lerobot-quest-generate settings (GenerateConfig fields but episodes_per_task, episode_length)
+    episode_length: int  # of the recording and the evaluation alike
+    env: Callable[[int], object]  # the evaluation's EnvConfig for an episode length
+    peers: dict[str, tuple[str, ...]]  # lerobot-train policy flags of each peer
+    modes: dict[str, Budget]
+    goals: GoalReader
+    n_goals: int  # how many goals a demonstration reaches (the metrics count up to it)
+    paper: dict[str, float]  # the VQ-BeT paper's expected goals per method, for reference
+    target: float  # quest_vqbet's target in expected goals
+    notes: str = ""
+
+
+def goal_metrics(orders: list[list[int]], counts: list[int], n_goals: int) -> dict:
+    """VQ-BeT's numbers over episodes: expected goals (of n_goals), p1..pn and the pn-entropy of the orders."""
+    capped = [min(count, n_goals) for count in counts]
+    return {"goals": statistics.mean(capped), "p": [float(np.mean([c >= k for c in capped]))
+                                                   for k in range(1, n_goals + 1)],
+            "entropy_bits": goal_order_entropy(orders, n_goals),
+            "distinct_orders": len({tuple(o[:n_goals]) for o in orders if len(o) >= n_goals}), "episodes": len(counts)}
+
+
+def episode_orders(spec: Spec, columns: dict[str, np.ndarray], counts: list[int]) -> list[list[int]]:
+    flags, distances = spec.goals(columns)
+    return orders_from_flags(flags, columns["episode_index"], counts, distances)
+
+
+def demonstration_metrics(spec: Spec, root: Path) -> dict:
+    """The recording's own numbers: the orders its episodes completed their goals in (every kept episode completed
+    all of them), read off the frames as an evaluation's are."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    data = LeRobotDataset(f"local/{root.name}", root=root).hf_dataset.with_format("numpy")
+    columns = {key: np.asarray(data[key]) for key in data.column_names if not key.startswith("observation.image")}
+    index, rewards = columns["episode_index"], columns["next.reward"].reshape(-1)
+    counts = [round(float(rewards[index == e].sum())) for e in np.unique(index)]
+    orders = episode_orders(spec, columns, counts)
+    return {**goal_metrics(orders, counts, spec.n_goals), "orders": orders}
+
+
+def evaluate(spec: Spec, checkpoint: Path, budget: Budget) -> dict:
+    """LeRobot's evaluation of one checkpoint on the spec's env, cached beside it."""
+    env = spec.env(budget.eval_length or spec.episode_length)
+
+    def run() -> dict:
+        info = harness.evaluate(checkpoint, env, budget.episodes, batch_size=budget.eval_batch, seed=EVAL_SEED,
+                                episode_data=True)
+        columns = {key: value.numpy() for key, value in info["episodes"].items()
+                   if not key.startswith("observation.image")}
+        counts = [round(episode["sum_reward"]) for episode in info["per_episode"]]
+        orders = episode_orders(spec, columns, counts)
+        return {**goal_metrics(orders, counts, spec.n_goals), "counts": counts, "orders": orders,
+                "eval_s": info["aggregated"]["eval_s"]}
+
+    name = f"{spec.name}_eval_{budget.episodes}x{env.episode_length}_seed{EVAL_SEED}.json"
+    return harness.cached_json(checkpoint.parent / name, run)
+
+
+def steps(peer: str, budget: Budget, spe: int) -> tuple[int, int]:
+    """(tokenizer steps, total steps) of a peer: the same epochs for every peer."""
+    return (budget.tokenizer_epochs * spe if peer in TWO_STAGE else 0), budget.epochs * spe
+
+
+def peer_args(spec: Spec, peer: str, tokenizer_steps: int) -> list[str]:
+    return [*spec.peers[peer], *([f"--policy.tokenizer_steps={tokenizer_steps}"] if peer in TWO_STAGE else [])]
+
+
+def curve(spec: Spec, peer: str, out: Path, budget: Budget, spe: int) -> dict[float, dict]:
+    """The saved curve checkpoints past the tokenizer stage, evaluated, by epochs."""
+    tokenizer_steps, total = steps(peer, budget, spe)
+    points = {}
+    for step, checkpoint in harness.curve_checkpoints(out, budget.curve_every * spe, total).items():
+        if step > tokenizer_steps:
+            points[round(step / spe, 2)] = evaluate(spec, checkpoint, budget)
+            print(f"    {peer} {out.name} after {round(step / spe, 2)} epochs: "
+                  f"{points[round(step / spe, 2)]['goals']:.2f} goals", flush=True)
+    return points
+
+
+def run_peer(spec: Spec, peer: str, seed: int, data: Path, work: Path, budget: Budget, spe: int) -> dict:
+    tokenizer_steps, total = steps(peer, budget, spe)
+    out = work / f"{peer}_seed{seed}"
+    print(f"... {peer} seed {seed}: {budget.epochs} epochs, {total} steps", flush=True)
+    trained = harness.train(peer_args(spec, peer, tokenizer_steps), data, out, total, budget.batch_size, seed,
+                            save_freq=harness.save_freq(budget.save_every, budget.curve_every, spe),
+                            num_workers=budget.num_workers)
+    points = curve(spec, peer, out, budget, spe)
+    return {"train": vars(trained), "metrics": points[max(points)], "curve": points}
+
+
+def aggregate(runs: dict[int, dict]) -> dict:
+    """Mean and standard deviation over seeds of a peer's last-checkpoint metrics."""
+    goals = [run["metrics"]["goals"] for run in runs.values()]
+    p = np.mean([run["metrics"]["p"] for run in runs.values()], axis=0).tolist()
+    return {"goals": statistics.mean(goals), "goals_std": statistics.stdev(goals) if len(goals) > 1 else None,
+            "p": p, "entropy_bits": statistics.mean(run["metrics"]["entropy_bits"] for run in runs.values()),
+            "distinct_orders": statistics.mean(run["metrics"]["distinct_orders"] for run in runs.values()),
+            "seeds": sorted(runs)}
+
+
+def targets(spec: Spec, summary: dict) -> list[list[object]]:
+    rows = []
+
+    def met(ok: bool) -> str:
+        return "yes" if ok else "**no**"
+
+    vqbet = summary.get("quest_vqbet")
+    if vqbet:
+        rows.append([f"quest_vqbet >= {spec.target} of {spec.n_goals}", f"{vqbet['goals']:.2f}",
+                     met(vqbet["goals"] >= spec.target)])
+    if vqbet and "quest" in summary:
+        bar = vqbet["goals"] - (vqbet["goals_std"] or 0.0)
+        rows.append(["quest >= quest_vqbet - 1 std", f"{summary['quest']['goals']:.2f} vs {bar:.2f}",
+                     met(summary["quest"]["goals"] >= bar)])
+    theirs = [summary[p]["goals"] for p in summary if p not in OURS]
+    if theirs:
+        for ours in (p for p in OURS if p in summary):
+            rows.append([f"{ours} >= best LeRobot peer + 0.5", f"{summary[ours]['goals']:.2f} vs {max(theirs):.2f}",
+                         met(summary[ours]["goals"] >= max(theirs) + 0.5)])
+    return rows
+
+
+def markdown(spec: Spec, meta: dict, budget: Budget, demos: dict, results: dict, summary: dict) -> str:
+    n = spec.n_goals
+    lines = [f"# {spec.title}", "", harness.meta_line(meta), "",
+             f"Mode `{meta['mode']}`: {budget.demos} scripted-expert demonstrations ({meta['frames']} frames; "
+             f"{meta['expert']}), {budget.epochs} epochs for every peer at batch {budget.batch_size} "
+             f"({budget.tokenizer_epochs} of them on the tokenizer for {', '.join(TWO_STAGE)}), lerobot-train seeds "
+             f"{', '.join(map(str, range(budget.seeds)))}; each checkpoint evaluated by LeRobot's evaluator on "
+             f"{budget.episodes} episodes of {budget.eval_length or spec.episode_length} steps (seeds {EVAL_SEED}+). "
+             f"Goals: the demonstrations' {n} (more count as {n}); p_k: episodes completing >= k; entropy: of the order of the first {n} over the episodes completing "
+             f"{n} (VQ-BeT's p{n}-entropy). Mean ± std over seeds. {spec.notes}", ""]
+    columns = ["", f"goals (of {n})", "± std (seeds)", *(f"p{k}" for k in range(1, n + 1)),
+               f"p{n} entropy (bits)", "distinct orders", "final loss", "train min (mean)"]
+    rows = [["demonstrations", demos["goals"], None, *demos["p"], demos["entropy_bits"], demos["distinct_orders"],
+             None, None]]
+    for peer, agg in summary.items():
+        runs = results[peer].values()
+        rows.append([peer, agg["goals"], agg["goals_std"], *agg["p"], agg["entropy_bits"], agg["distinct_orders"],
+                     statistics.mean(r["train"]["final_loss"] or float("nan") for r in runs),
+                     statistics.mean(r["train"]["wall_s"] for r in runs) / 60])
+    lines += harness.md_table(columns, rows)
+    per_seed = "; ".join(f"{peer} " + ", ".join(f"{r['metrics']['goals']:.2f}" for r in runs.values())
+                         for peer, runs in results.items())
+    lines += ["", f"Per seed (goals at the last checkpoint): {per_seed}.",
+        "", f"VQ-BeT paper, Table 2 (expected goals of {n}, the released human/RL demonstrations): "
+        + ", ".join(f"{k} {v}" for k, v in spec.paper.items()) + ".", "", "## Curves (goals, mean over seeds)", ""]
+    def mean_at(runs: dict, epoch: float) -> float | None:
+        values = [r["curve"][epoch]["goals"] for r in runs.values() if epoch in r["curve"]]
+        return statistics.mean(values) if values else None
+
+    epochs = sorted({e for runs in results.values() for r in runs.values() for e in r["curve"]})
+    lines += harness.md_table(["epochs", *results], [[e, *(mean_at(runs, e) for runs in results.values())]
+                                                     for e in epochs])
+    lines += ["", "## Targets", ""] + harness.md_table(["target", "measured", "met"], targets(spec, summary)) + [""]
+    return "\n".join(lines)
+
+
+def plot(spec: Spec, demos: dict, results: dict, summary: dict, path: Path) -> None:
+    """`<path>.png`: p1..pn and the order entropy per peer; `<path>_curve.png`: goals against epochs per run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (p_ax, h_ax) = plt.subplots(1, 2, figsize=(11, 4))
+    everything = {"demonstrations": demos, **summary}
+    width = 0.8 / len(everything)
+    for i, (name, metrics) in enumerate(everything.items()):
+        p_ax.bar([k + (i - (len(everything) - 1) / 2) * width for k in range(spec.n_goals)], metrics["p"], width,
+                 label=name)
+    p_ax.set_xticks(range(spec.n_goals), [f"p{k + 1}" for k in range(spec.n_goals)])
+    p_ax.set_title(f"completed at least k of {spec.n_goals}")
+    p_ax.legend(fontsize=8)
+    h_ax.bar(list(everything), [m["entropy_bits"] for m in everything.values()])
+    h_ax.set_title(f"p{spec.n_goals} order entropy (bits)")
+    fig.tight_layout()
+    fig.savefig(path.with_name(f"{path.name}.png"), dpi=120)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for peer, runs in results.items():
+        for seed, run in runs.items():
+            points = sorted((e, m["goals"]) for e, m in run["curve"].items())
+            ax.plot(*zip(*points), marker="o", label=f"{peer} seed {seed}")
+    ax.axhline(demos["goals"], linestyle="--", color="grey", label="demonstrations")
+    ax.set_xlabel("epochs")
+    ax.set_ylabel(f"goals completed (of {spec.n_goals})")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path.with_name(f"{path.name}_curve.png"), dpi=120)
+    plt.close(fig)
+
+
+def main(specs: dict[str, Spec], doc: str) -> None:
+    modes = next(iter(specs.values())).modes
+    parser = harness.mode_parser(doc, modes)
+    parser.add_argument("--setting", choices=list(specs), default=next(iter(specs)))
+    parser.add_argument("--peers", nargs="+", help="a part of the benchmark (default: every peer)")
+    parser.add_argument("--only-seeds", nargs="+", type=int, help="train these seeds only (default: all)")
+    parser.add_argument("--work-dir", type=Path, required=True,
+                        help="where the recording, runs and evaluations are kept (and reused by a later call)")
+    parser.add_argument("--evaluate-saved", action="store_true",
+                        help="train nothing: evaluate the curve checkpoints saved so far by runs in --work-dir")
+    parser.add_argument("--record-only", action="store_true", help="record the demonstrations and stop")
+    args = parser.parse_args()
+    spec = specs[args.setting]
+    budget = harness.resolve_mode(args, spec.modes)
+    peers = args.peers or list(spec.peers)
+    unknown = [p for p in peers if p not in spec.peers]
+    if unknown:
+        raise SystemExit(f"--peers: {unknown} are not peers of {spec.name} ({list(spec.peers)})")
+    seeds = args.only_seeds if args.only_seeds is not None else list(range(budget.seeds))
+    recipe = {**spec.recipe, "episodes_per_task": budget.demos, "episode_length": spec.episode_length}
+    data, expert = harness.record(recipe,
+                                  args.work_dir / f"{spec.name}_{budget.demos}demos", workers=budget.record_workers)
+    print(f"... recorded {data} ({expert})", flush=True)
+    if args.record_only:
+        return
+    demos = demonstration_metrics(spec, data)
+    spe = harness.steps_per_epoch(data, budget.batch_size)
+    work = args.work_dir / f"{spec.name}_{args.mode}"
+    results: dict[str, dict[int, dict]] = {}
+    for peer in peers:
+        for seed in seeds:
+            if args.evaluate_saved:
+                out = work / f"{peer}_seed{seed}"
+                if (out / "checkpoints" / "last").is_dir():
+                    curve(spec, peer, out, budget, spe)
+                continue
+            results.setdefault(peer, {})[seed] = run_peer(spec, peer, seed, data, work, budget, spe)
+    if args.evaluate_saved:
+        return
+    summary = {peer: aggregate(runs) for peer, runs in results.items()}
+    meta = harness.machine_info(mode=args.mode, spec=spec.name, recipe=recipe, eval_seed=EVAL_SEED,
+                                frames=harness.dataset_frames(data), expert=expert, peers=peers, seeds=seeds,
+                                **dataclasses.asdict(budget))
+    name = spec.name if args.mode == next(iter(spec.modes)) else f"{spec.name}_{args.mode}"
+    harness.write_results(args.results_dir, name, meta, {"demonstrations": demos, "summary": summary,
+                                                         "results": results},
+                          markdown(spec, meta, budget, demos, results, summary))
+    plot(spec, demos, results, summary, args.results_dir / name)
