@@ -5,8 +5,8 @@ corners in one of the 24 orders drawn uniformly per episode); every peer trains 
 epochs and is evaluated by LeRobot's evaluator on `--env.type=ant_multimodal` (1200 steps) on the same seeded
 episodes. The goal order is read off the reached-goal flags the env observes.
 
-    .venv/bin/python benchmarks/ant.py --work-dir /work/bench_ant --record-only    # the demonstrations (~1 h)
-    .venv/bin/python benchmarks/ant.py --work-dir /work/bench_ant --peers quest_vqbet --only-seeds 0
+    .venv/bin/python benchmarks/ant.py --work-dir W --record-only    # the demonstrations (~1 h)
+    .venv/bin/python benchmarks/ant.py --work-dir W --peers quest_vqbet --only-seeds 0
 
 Writes benchmarks/results/ant[_<mode>].{md,json,png} and <name>_curve.png (benchmarks/suite.py).
 """

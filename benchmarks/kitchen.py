@@ -6,10 +6,10 @@ evaluated by LeRobot's evaluator on `--env.type=kitchen` (all seven tasks scored
 seeded episodes, as long as the recording's. The state setting records the 30 joint positions split into the
 robot's (`observation.state`) and the objects' (`observation.environment_state`): LeRobot's diffusion and ACT refuse
 inputs with neither an environment state nor a camera. The image setting adds the 112x112 camera to the 30-d state
-(VQ-BeT's image Kitchen), from the same episodes (the expert reads the simulator, never the camera).
+(VQ-BeT's image Kitchen), from the same episodes (the expert reads the joint positions, never the camera).
 
-    .venv/bin/python benchmarks/kitchen.py --work-dir /work/bench_kitchen                    # state, quick
-    .venv/bin/python benchmarks/kitchen.py --setting kitchen_image --work-dir /work/bench_kitchen
+    .venv/bin/python benchmarks/kitchen.py --work-dir W                      # state, quick mode
+    .venv/bin/python benchmarks/kitchen.py --setting kitchen_image --work-dir W
     .venv/bin/python benchmarks/kitchen.py --work-dir W --peers quest_vqbet --only-seeds 0   # a piece of it
 
 Writes benchmarks/results/<setting>[_<mode>].{md,json,png} and <name>_curve.png (benchmarks/suite.py).
@@ -36,7 +36,7 @@ PEERS = {"quest": (f"--policy=include {PRESETS / 'quest_cpu.yaml'}",),
          "diffusion": DIFFUSION, "act": ACT}
 IMAGE_PEERS = {**PEERS, "diffusion": (*DIFFUSION, *CAMERA, "--policy.use_group_norm=true",
                                       "--policy.crop_shape=[100,100]"), "act": (*ACT, *CAMERA)}
-MODES = {"quick": Budget(demos=200, epochs=10, tokenizer_epochs=2, batch_size=64, episodes=50, curve_every=2)}
+MODES = {"quick": Budget(demos=200, epochs=10, tokenizer_epochs=2, batch_size=64, episodes=50, curve_every=4)}
 # VQ-BeT paper Table 2 (unconditional, 566 human demonstrations); Table 9: VQ-BeT's p4-entropy 4.07 (image 3.32) bits.
 PAPER = {"VQ-BeT": 3.66, "DiffusionPolicy-T": 3.44, "DiffusionPolicy-C": 2.62, "BeT": 3.07}
 PAPER_IMAGE = {"VQ-BeT": 2.98, "DiffusionPolicy-T": 3.01, "DiffusionPolicy-C": 3.11, "BeT": 2.48}

@@ -79,6 +79,10 @@ def goal_metrics(orders: list[list[int]], counts: list[int], n_goals: int) -> di
 
 
 def episode_orders(spec: Spec, columns: dict[str, np.ndarray], counts: list[int]) -> list[list[int]]:
+    """The goal orders of the first len(counts) episodes (LeRobot's evaluator rolls whole batches of envs out and
+    reports the first n_episodes)."""
+    kept = columns["episode_index"] < len(counts)
+    columns = {key: value[kept] for key, value in columns.items()}
     flags, distances = spec.goals(columns)
     return orders_from_flags(flags, columns["episode_index"], counts, distances)
 
@@ -101,8 +105,8 @@ def evaluate(spec: Spec, checkpoint: Path, budget: Budget) -> dict:
     env = spec.env(budget.eval_length or spec.episode_length)
 
     def run() -> dict:
-        info = harness.evaluate(checkpoint, env, budget.episodes, batch_size=budget.eval_batch, seed=EVAL_SEED,
-                                episode_data=True)
+        info = harness.evaluate(checkpoint, env, budget.episodes, batch_size=min(budget.eval_batch, budget.episodes),
+                                seed=EVAL_SEED, episode_data=True)
         columns = {key: value.numpy() for key, value in info["episodes"].items()
                    if not key.startswith("observation.image")}
         counts = [round(episode["sum_reward"]) for episode in info["per_episode"]]
@@ -290,7 +294,7 @@ def main(specs: dict[str, Spec], doc: str) -> None:
         return
     summary = {peer: aggregate(runs) for peer, runs in results.items()}
     meta = harness.machine_info(mode=args.mode, spec=spec.name, recipe=recipe, eval_seed=EVAL_SEED,
-                                frames=harness.dataset_frames(data), expert=expert, peers=peers, seeds=seeds,
+                                frames=harness.dataset_frames(data), expert=expert, peers=peers, trained_seeds=seeds,
                                 **dataclasses.asdict(budget))
     name = spec.name if args.mode == next(iter(spec.modes)) else f"{spec.name}_{args.mode}"
     harness.write_results(args.results_dir, name, meta, {"demonstrations": demos, "summary": summary,

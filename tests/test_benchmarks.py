@@ -108,6 +108,45 @@ def test_multimodal_benchmark_smoke(tmp_path):
     assert out["results"]["quest_vqbet"]["metrics"]["episodes"] == 2
 
 
+@pytest.mark.slow
+def test_kitchen_benchmark_smoke(tmp_path):
+    """The spec-shaped benchmark (suite.py) end to end on two recorded Kitchen episodes: every peer trains with
+    lerobot-train (LeRobot's diffusion and ACT on the split state) and is evaluated; a second call reuses it all."""
+    args = ["--demos", "2", "--epochs", "2", "--tokenizer-epochs", "1", "--curve-every", "1", "--batch-size", "64",
+            "--episodes", "1", "--eval-length", "10", "--seeds", "1", "--num-workers", "0",
+            "--work-dir", str(tmp_path / "work")]
+    subprocess.run([sys.executable, str(BENCHMARKS / "kitchen.py"), *args, "--results-dir", str(tmp_path)],
+                   check=True, capture_output=True, timeout=900)
+    data = json.loads((tmp_path / "kitchen_state.json").read_text())
+    demos = data["demonstrations"]
+    assert demos["goals"] == 4 and demos["p"] == [1.0] * 4 and len(demos["orders"]) == 2
+    assert all(len(order) == 4 for order in demos["orders"])  # the last task read off the final frame
+    assert set(data["summary"]) == {"quest", "quest_vqbet", "diffusion", "act"}
+    # The two-stage peers' first epoch trains the tokenizer: only epoch 2 is evaluated; the others at 1 and 2.
+    assert list(data["results"]["quest"]["0"]["curve"]) == ["2.0"]
+    assert list(data["results"]["act"]["0"]["curve"]) == ["1.0", "2.0"]
+    report = (tmp_path / "kitchen_state.md").read_text()
+    assert "## Targets" in report and (tmp_path / "kitchen_state_curve.png").is_file()
+    evaluations = sorted((tmp_path / "work").rglob("kitchen_state_eval_*.json"))
+    stamps = [p.stat().st_mtime_ns for p in evaluations]
+    subprocess.run([sys.executable, str(BENCHMARKS / "kitchen.py"), *args, "--results-dir", str(tmp_path)],
+                   check=True, capture_output=True, timeout=900)
+    assert [p.stat().st_mtime_ns for p in evaluations] == stamps
+
+
+def test_vqbet_goal_metrics_cap_the_count_at_the_demonstrations_goals():
+    """VQ-BeT's expected goals is the sum of p1..p4 (paper Tables 2 and 9: 1.00 + 0.98 + 0.91 + 0.77 = 3.66); a
+    fifth kitchen task counts as the fourth."""
+    sys.path.insert(0, str(BENCHMARKS))
+    from suite import aggregate, goal_metrics
+
+    metrics = goal_metrics([[0, 1, 2, 3], [1, 0, 2, 3, 5], [0]], [4, 5, 1], 4)
+    assert metrics["p"] == [1.0, 2 / 3, 2 / 3, 2 / 3] and metrics["goals"] == pytest.approx(sum(metrics["p"]))
+    assert metrics["entropy_bits"] == pytest.approx(1.0) and metrics["distinct_orders"] == 2
+    runs = {0: {"metrics": {**metrics, "goals": 3.0}}, 1: {"metrics": {**metrics, "goals": 2.0}}}
+    assert aggregate(runs)["goals"] == 2.5 and aggregate(runs)["goals_std"] == pytest.approx(0.7071, abs=1e-4)
+
+
 def test_a_few_shot_variant_runs_for_the_peer_it_names_only():
     sys.path.insert(0, str(BENCHMARKS))
     import metaworld_ml45 as bench

@@ -32,7 +32,7 @@ def replay(env, seed: int, frames: dict[str, np.ndarray]) -> tuple[float, dict]:
             np.testing.assert_allclose(obs["environment_state"], frames["observation.environment_state"][t],
                                        atol=1e-5)
         obs, reward, terminated, truncated, info = env.step(action)
-        assert reward == frames["next.reward"][t][0]
+        assert reward == frames["next.reward"][t]
         total += reward
     return total, info
 
@@ -52,6 +52,7 @@ def test_recorded_episodes_replay_train_and_evaluate(env_type, tmp_path):
     for episode, seed in enumerate(report.kept_seeds):
         frames = {key: np.asarray(data[key])[index == episode] for key in data.column_names
                   if key.startswith(("observation", "action", "next"))}
+        frames |= {key: frames[key].reshape(-1) for key in ("next.reward", "next.success")}  # (T,) or (T, 1)
         assert frames["next.success"][-1] and not frames["next.success"][:-1].any()
         total, info = replay(env, seed, frames)
         assert total == frames["next.reward"].sum() == 4  # four tasks (corners), each rewarded once

@@ -13,8 +13,8 @@ The expert reads the 30-d state the env returns (the recorded `observation.state
 image, so the state and the image datasets recorded from the same reset seeds hold the same episodes. Its
 randomness (pre-grasp waypoint jitter, random via postures) comes from the reset seed alone.
 
-FrankaKitchen-v1 facts it relies on (gymnasium_robotics/envs/franka_kitchen, and measurements in the research
-note /work/shared/research/kitchen_expert/README.md):
+FrankaKitchen-v1 facts it relies on (gymnasium_robotics/envs/franka_kitchen, and measurements of a research
+prototype of this expert):
 
 - `reset` puts robot and objects at the same `init_qpos` every time; the seed only draws the observation noise
   (robot joints +-1e-3 rad, objects +-5e-5), so the variety of the demonstrations is the expert's own.
