@@ -55,7 +55,8 @@ def spec(name: str, obs_type: str, peers: dict, paper: dict, title: str) -> Spec
     return Spec(name=name, title=title, recipe={"env": "kitchen", "obs_type": obs_type, "seed": 0},
                 episode_length=KITCHEN_EPISODE_LENGTH,
                 env=lambda length: KitchenEnvConfig(obs_type=obs_type, episode_length=length),
-                peers=peers, modes=MODES, goals=task_flags, n_goals=4, paper=paper, target=3.0,
+                peers=peers, modes=MODES, goals=task_flags, n_goals=4, n_orders_from=7, paper=paper,
+                target=3.0,
                 notes=f"Episodes of {KITCHEN_EPISODE_LENGTH} steps, recording and evaluation alike (the env's "
                       "default 280 cuts the expert short in about half of its 4-task episodes).")
 

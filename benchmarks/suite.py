@@ -14,6 +14,7 @@ pieces (`--peers`, `--seeds` and `--evaluate-saved` pick a piece).
 from __future__ import annotations
 
 import dataclasses
+import math
 import statistics
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -64,6 +65,7 @@ class Spec:
     modes: dict[str, Budget]
     goals: GoalReader
     n_goals: int  # how many goals a demonstration reaches (the metrics count up to it)
+    n_orders_from: int  # ... drawn from how many (Kitchen: 4 of 7 tasks; Ant: the 4 corners)
     paper: dict[str, float]  # the VQ-BeT paper's expected goals per method, for reference
     target: float  # quest_vqbet's target in expected goals
     notes: str = ""
@@ -95,9 +97,13 @@ def demonstration_metrics(spec: Spec, root: Path) -> dict:
     data = LeRobotDataset(f"local/{root.name}", root=root).hf_dataset.with_format("numpy")
     columns = {key: np.asarray(data[key]) for key in data.column_names if not key.startswith("observation.image")}
     index, rewards = columns["episode_index"], columns["next.reward"].reshape(-1)
-    counts = [round(float(rewards[index == e].sum())) for e in np.unique(index)]
+    episodes = np.unique(index)
+    counts = [round(float(rewards[index == e].sum())) for e in episodes]
     orders = episode_orders(spec, columns, counts)
-    return {**goal_metrics(orders, counts, spec.n_goals), "orders": orders}
+    lengths = [int((index == e).sum()) for e in episodes]  # each ends at the step that completes its last goal
+    return {**goal_metrics(orders, counts, spec.n_goals), "orders": orders,
+            "steps": {"mean": statistics.mean(lengths), "p90": float(np.percentile(lengths, 90)),
+                      "max": max(lengths)}}
 
 
 def evaluate(spec: Spec, checkpoint: Path, budget: Budget) -> dict:
@@ -202,6 +208,12 @@ def markdown(spec: Spec, meta: dict, budget: Budget, demos: dict, results: dict,
                      statistics.mean(r["train"]["final_loss"] or float("nan") for r in runs),
                      statistics.mean(r["train"]["wall_s"] for r in runs) / 60])
     lines += harness.md_table(columns, rows)
+    steps = demos["steps"]
+    # The most an empirical order distribution of these episodes can hold: each in an order of its own.
+    most = math.log2(min(budget.demos, math.perm(spec.n_orders_from, n)))
+    lines += ["", f"Demonstrations: the last goal at step {steps['mean']:.0f} on average (90th percentile "
+              f"{steps['p90']:.0f}, max {steps['max']}); their p{n} entropy {demos['entropy_bits']:.2f} bits of the "
+              f"{most:.2f} that {budget.demos} episodes can show ({100 * demos['entropy_bits'] / most:.1f} %)."]
     per_seed = "; ".join(f"{peer} " + ", ".join(f"{r['metrics']['goals']:.2f}" for r in runs.values())
                          for peer, runs in results.items())
     lines += ["", f"Per seed (goals at the last checkpoint): {per_seed}.",

@@ -64,9 +64,12 @@ def cli_env() -> dict[str, str]:
     return {**os.environ, "HF_HUB_OFFLINE": "1", "MUJOCO_GL": "egl"}
 
 
-def run_cli(name: str, *args: str, check: bool = True, timeout: int = 600) -> subprocess.CompletedProcess:
-    """Run a console script of this venv (lerobot-train, lerobot-eval, ...) in a fresh process."""
-    proc = subprocess.run([str(BIN / name), *args], capture_output=True, text=True, timeout=timeout, env=cli_env())
+def run_cli(name: str, *args: str, check: bool = True, timeout: int = 600,
+            env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    """Run a console script of this venv (lerobot-train, lerobot-eval, ...) in a fresh process (`cli_env()` unless
+    `env` is given)."""
+    proc = subprocess.run([str(BIN / name), *args], capture_output=True, text=True, timeout=timeout,
+                          env=cli_env() if env is None else env)
     if check and proc.returncode != 0:
         raise AssertionError(f"{name} failed ({proc.returncode}):\n{proc.stderr[-6000:]}")
     return proc
@@ -79,8 +82,9 @@ def train_args(dataset: Path, output_dir: Path) -> list[str]:
             "--num_workers=0", "--batch_size=4", "--log_freq=1", "--seed=7"]
 
 
-def train(dataset: Path, output_dir: Path, *args: str, check: bool = True) -> subprocess.CompletedProcess:
-    return run_cli("lerobot-train", *train_args(dataset, output_dir), *args, check=check)
+def train(dataset: Path, output_dir: Path, *args: str, check: bool = True,
+          env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    return run_cli("lerobot-train", *train_args(dataset, output_dir), *args, check=check, env=env)
 
 
 @pytest.fixture(scope="session")
@@ -148,11 +152,12 @@ def load_json(path: Path) -> dict:
     return json.loads(Path(path).read_text())
 
 
-def eval_on_metaworld(policy_dir: Path, output_dir: Path) -> dict:
-    """Two short episodes of the real lerobot-eval on state MetaWorld; returns its overall metrics."""
+def eval_on_metaworld(policy_dir: Path | str, output_dir: Path, env: dict[str, str] | None = None) -> dict:
+    """Two short episodes of the real lerobot-eval on state MetaWorld (`policy_dir`: a folder or a Hub id);
+    returns its overall metrics."""
     run_cli("lerobot-eval", f"--policy.path={policy_dir}", "--env.type=metaworld_state", "--env.task=reach-v3",
             "--env.episode_length=20", "--env.image_size=32", "--eval.n_episodes=2", "--eval.batch_size=2",
-            "--eval.use_async_envs=false", f"--output_dir={output_dir}", "--policy.device=cpu")
+            "--eval.use_async_envs=false", f"--output_dir={output_dir}", "--policy.device=cpu", env=env)
     return load_json(output_dir / "eval_info.json")["overall"]
 
 

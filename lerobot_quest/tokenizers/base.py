@@ -31,6 +31,12 @@ from lerobot_quest.tokenizers.normalization import ActionNormalization
 
 CONFIG_NAME = "config.json"
 WEIGHTS_NAME = "model.safetensors"
+# Held-out metrics `lerobot-quest-tokenizer train` writes beside the weights.
+METRICS_NAME = "metrics.json"
+# What a tokenizer folder holds, pushed and pulled as a whole (the model card is optional, the metrics too).
+TOKENIZER_FILES = (CONFIG_NAME, WEIGHTS_NAME, "README.md", METRICS_NAME)
+# Where a quest / quest_vqbet checkpoint (and so a policy pushed by lerobot-train) keeps its tokenizer.
+POLICY_TOKENIZER_FOLDER = "tokenizer"
 # Bump when a saved tokenizer's config or weight layout changes; `from_pretrained` refuses other versions.
 FORMAT_VERSION = 1
 
@@ -224,7 +230,9 @@ class ActionTokenizer(nn.Module, abc.ABC):
 
     @classmethod
     def from_pretrained(cls, name_or_path: str | Path, revision: str | None = None) -> ActionTokenizer:
-        """Load from a directory written by `save_pretrained` or from a Hugging Face Hub model repo.
+        """Load from a directory written by `save_pretrained` or from the Hugging Face Hub: `namespace/name` (a
+        tokenizer repo, or a quest / quest_vqbet policy repo, whose `tokenizer/` is read) or
+        `namespace/name/folder` (a tokenizer in a folder of any repo), at `revision` (branch or commit).
 
         Refused, naming the path: a missing folder (a path that is not a Hub id is never looked up there), a
         policy checkpoint instead of a tokenizer, another format version, an unreadable `model.safetensors`,
@@ -234,19 +242,14 @@ class ActionTokenizer(nn.Module, abc.ABC):
         config_file = directory / CONFIG_NAME
         if not config_file.is_file():
             raise FileNotFoundError(f"no tokenizer {CONFIG_NAME} in {directory}")
-        try:
-            raw = json.loads(config_file.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as err:
-            raise ValueError(f"{config_file}: not a readable tokenizer config ({err})") from err
-        if not isinstance(raw, dict):
-            raise ValueError(f"{config_file}: not a tokenizer config (a JSON object was expected)")
-        version = raw.pop("format_version", None)
-        if version is None and ("input_features" in raw or "output_features" in raw):
-            nested = directory / "tokenizer" / CONFIG_NAME
+        raw = _read_config(config_file)
+        if _is_policy_config(raw):
+            nested = directory / POLICY_TOKENIZER_FOLDER / CONFIG_NAME
             hint = (f"; its tokenizer is in {nested.parent} (pass that folder)" if nested.is_file()
                     else "; pass the tokenizer/ folder inside a checkpoint's pretrained_model/")
             raise ValueError(f"{directory} is a {raw.get('type', 'policy')!r} policy checkpoint, not an action "
                              f"tokenizer{hint}")
+        version = raw.pop("format_version", None)
         if version != FORMAT_VERSION:
             raise ValueError(f"{config_file}: tokenizer format version {version!r} is not supported by this "
                              f"lerobot_quest (which reads version {FORMAT_VERSION})")
@@ -268,16 +271,26 @@ class ActionTokenizer(nn.Module, abc.ABC):
         check_finite_weights(tokenizer, directory / WEIGHTS_NAME)
         return tokenizer.eval()
 
-    def push_to_hub(self, repo_id: str, private: bool | None = None, token: str | None = None,
+    def push_to_hub(self, repo_id: str, private: bool | None = None, token: str | bool | None = None,
                     commit_message: str = "Upload action tokenizer", model_card: str | None = None) -> str:
-        from huggingface_hub import HfApi
-
-        api = HfApi(token=token)
-        repo = api.create_repo(repo_id, private=private, exist_ok=True)
+        """Save to a temporary folder and upload it (`upload_tokenizer_folder`); returns the repo id."""
         with tempfile.TemporaryDirectory() as tmp:
             self.save_pretrained(tmp, model_card)
-            api.upload_folder(repo_id=repo.repo_id, folder_path=tmp, commit_message=commit_message)
-        return repo.repo_id
+            return upload_tokenizer_folder(tmp, repo_id, private, token, commit_message)
+
+
+def upload_tokenizer_folder(folder: str | Path, repo_id: str, private: bool | None = None,
+                            token: str | bool | None = None, commit_message: str = "Upload action tokenizer") -> str:
+    """Create the Hub model repo if needed and upload a saved tokenizer folder as it is (model card and metrics
+    included), in one commit; files the Hub already holds unchanged are not sent again, and an upload that
+    changes nothing makes no commit. Returns the repo id (with the namespace the Hub gave it)."""
+    from huggingface_hub import HfApi
+
+    api = HfApi(token=token)
+    repo = api.create_repo(repo_id, private=private, exist_ok=True)
+    api.upload_folder(repo_id=repo.repo_id, folder_path=folder, commit_message=commit_message,
+                      allow_patterns=list(TOKENIZER_FILES))
+    return repo.repo_id
 
 
 _TOKENIZER_CLASSES: dict[type[ActionTokenizerConfig], type[ActionTokenizer]] = {}
@@ -305,12 +318,29 @@ def codebook_usage(codes: Tensor, codebook_size: int) -> float:
     return torch.unique(codes).numel() / codebook_size
 
 
-# A Hugging Face Hub repo id: `name` or `namespace/name`, no leading dot or slash.
-_REPO_ID = re.compile(r"^[A-Za-z0-9][\w.-]*(/[A-Za-z0-9][\w.-]*)?$")
+# A Hugging Face Hub repo id, `name` or `namespace/name`, optionally followed by a folder in the repo
+# (`namespace/name/folder/...`); no leading dot or slash.
+_HUB_ID = re.compile(r"^[A-Za-z0-9][\w.-]*(/[A-Za-z0-9][\w.-]*)*$")
+
+
+def _read_config(config_file: Path) -> dict:
+    """A saved config.json as a dict, refused with a sentence naming the file when it is not one."""
+    try:
+        raw = json.loads(config_file.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ValueError(f"{config_file}: not a readable tokenizer config ({err})") from err
+    if not isinstance(raw, dict):
+        raise ValueError(f"{config_file}: not a tokenizer config (a JSON object was expected)")
+    return raw
+
+
+def _is_policy_config(raw: dict) -> bool:
+    """A LeRobot policy's config.json (it has features and no tokenizer format version)."""
+    return "format_version" not in raw and ("input_features" in raw or "output_features" in raw)
 
 
 def _tokenizer_directory(name_or_path: str | Path, revision: str | None) -> Path:
-    """The local folder of a tokenizer: `name_or_path` itself, or its Hub snapshot when it is a repo id."""
+    """The local folder of a tokenizer: `name_or_path` itself, or its Hub snapshot when it is a Hub id."""
     directory = Path(name_or_path).expanduser()
     if directory.is_dir():
         return directory
@@ -318,15 +348,49 @@ def _tokenizer_directory(name_or_path: str | Path, revision: str | None) -> Path
         raise NotADirectoryError(f"tokenizer path {directory} is a file; pass the folder holding {CONFIG_NAME} "
                                  f"and {WEIGHTS_NAME}")
     text = str(name_or_path)
-    if not _REPO_ID.match(text) or ".." in text:
+    if not _HUB_ID.match(text) or ".." in text:
         raise FileNotFoundError(f"no such tokenizer folder: {directory}")
-    from huggingface_hub import snapshot_download
+    return _hub_tokenizer_directory(text, revision)
 
-    try:
-        return Path(snapshot_download(text, revision=revision, allow_patterns=[CONFIG_NAME, WEIGHTS_NAME, "*.md"]))
-    except Exception as err:  # offline, unknown repo, no access, ...
-        raise FileNotFoundError(f"no such tokenizer folder: {directory}, and {text!r} could not be fetched from "
-                                f"the Hugging Face Hub ({type(err).__name__}: {err})") from err
+
+def _hub_tokenizer_directory(hub_id: str, revision: str | None) -> Path:
+    """Fetch a tokenizer's files from the Hub and no others (a policy's weights are never downloaded).
+
+    `namespace/name/folder` reads `folder` of any repo. `namespace/name` reads the repo's root, or the
+    `tokenizer/` folder of a quest / quest_vqbet policy pushed by lerobot-train. The files all come from one
+    commit (the first fetch pins it); offline, what the cache holds is used.
+    """
+    from huggingface_hub import snapshot_download
+    from huggingface_hub.errors import RepositoryNotFoundError
+
+    parts = hub_id.split("/")
+    repo_id, folder = "/".join(parts[:2]), "/".join(parts[2:]) or None
+
+    def fetch(folder: str, names: tuple[str, ...], revision: str | None) -> Path:
+        prefix = f"{folder}/" if folder else ""
+        try:
+            return Path(snapshot_download(repo_id, revision=revision, allow_patterns=[prefix + n for n in names]))
+        except Exception as err:  # offline and not cached, unknown repo or revision, no access, ...
+            reason = ("no such repo, or a private one that needs a token with access (HF_TOKEN, `hf auth login`)"
+                      if isinstance(err, RepositoryNotFoundError) else err)
+            raise FileNotFoundError(f"no such tokenizer folder: {hub_id}, and {hub_id!r} could not be fetched from "
+                                    f"the Hugging Face Hub ({type(err).__name__}: {reason})") from err
+
+    if folder is None:
+        snapshot = fetch(POLICY_TOKENIZER_FOLDER, TOKENIZER_FILES, revision)
+        if (snapshot / POLICY_TOKENIZER_FOLDER / CONFIG_NAME).is_file():
+            return snapshot / POLICY_TOKENIZER_FOLDER
+        folder, revision = "", snapshot.name  # snapshots are named by their commit
+    snapshot = fetch(folder, (CONFIG_NAME,), revision)
+    config_file = snapshot / folder / CONFIG_NAME
+    if not config_file.is_file() or _is_policy_config(_read_config(config_file)):
+        where = f"in its folder {folder}/" if folder else f"at its root or in {POLICY_TOKENIZER_FOLDER}/"
+        raise FileNotFoundError(
+            f"the Hub repo {repo_id!r} holds no action tokenizer {where}: pass `{repo_id}` for a tokenizer repo "
+            f"(pushed by `lerobot-quest-tokenizer train --push_to_hub=true` or `push_to_hub`) or a quest / quest_vqbet "
+            f"policy pushed by lerobot-train (its {POLICY_TOKENIZER_FOLDER}/ folder is read), or `{repo_id}/<folder>` "
+            f"for a tokenizer in a folder of any repo")
+    return fetch(folder, TOKENIZER_FILES, snapshot.name) / folder
 
 
 def load_weights(module: nn.Module, path: str | Path, what: str, strict: bool = True,

@@ -15,7 +15,7 @@ from lerobot.utils.utils import init_logging
 
 import lerobot_quest  # noqa: F401  (registers tokenizer types for --tokenizer.type)
 from lerobot_quest.tokenizers.inspection import PlotTokenizerConfig, plot_tokenizer
-from lerobot_quest.tokenizers.training import TrainTokenizerConfig, train_tokenizer
+from lerobot_quest.tokenizers.training import PushError, TrainTokenizerConfig, train_tokenizer
 
 COMMANDS = {"train": (TrainTokenizerConfig, train_tokenizer), "plot": (PlotTokenizerConfig, plot_tokenizer)}
 
@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> None:
     cfg = draccus.parse(config_cls, args=argv[1:])
     try:
         run(cfg)
-    except (ValueError, FileNotFoundError, FileExistsError, NotADirectoryError) as error:
+    except (ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, PushError) as error:
         raise SystemExit(f"lerobot-quest-tokenizer {argv[0]}: {error}") from error
 
 

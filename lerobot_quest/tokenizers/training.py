@@ -5,6 +5,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import logging
+import shlex
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,11 +18,21 @@ from tqdm import tqdm
 
 from lerobot_quest.data.action_chunks import ActionChunks
 from lerobot_quest.optim import TwoStageCosineSchedulerConfig
-from lerobot_quest.tokenizers.base import ActionTokenizer, ActionTokenizerConfig, make_tokenizer
+from lerobot_quest.tokenizers.base import (
+    METRICS_NAME,
+    ActionTokenizer,
+    ActionTokenizerConfig,
+    make_tokenizer,
+    upload_tokenizer_folder,
+)
 from lerobot_quest.tokenizers.fsq import FSQTokenizerConfig
 from lerobot_quest.tokenizers.normalization import ActionNormalization
 
 STATE_FILE = "training_state.pt"
+
+
+class PushError(RuntimeError):
+    """The trained tokenizer is saved locally but could not be pushed; the message says why and how to retry."""
 
 
 @dataclass
@@ -68,8 +79,16 @@ class TrainTokenizerConfig:
             raise ValueError(f"--val_fraction must be in [0, 1), got {self.val_fraction}")
         if not self.lr > 0:
             raise ValueError(f"--lr must be > 0, got {self.lr}")
-        if self.push_to_hub and not self.repo_id:
-            raise ValueError("--push_to_hub=true needs --repo_id")
+        if self.push_to_hub:
+            from huggingface_hub.errors import HFValidationError
+            from huggingface_hub.utils import validate_repo_id
+
+            if not self.repo_id:
+                raise ValueError("--push_to_hub=true needs --repo_id")
+            try:
+                validate_repo_id(self.repo_id)
+            except HFValidationError as err:
+                raise ValueError(f"--repo_id={self.repo_id} is not a Hub repo id ({err})") from err
 
 
 def split_episodes(episodes: torch.Tensor, val_fraction: float, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -104,11 +123,15 @@ def evaluate(tokenizer: ActionTokenizer, chunks: ActionChunks, frames: torch.Ten
 
 def model_card(cfg: TrainTokenizerConfig, dataset: LeRobotDataset, tokenizer: ActionTokenizer,
                metrics: dict[str, float], n_train: int, n_val: int) -> str:
+    """The tokenizer's README.md, with the Hub metadata LeRobot gives its policies' cards (library, license,
+    tags, the dataset) written by huggingface_hub, so the Hub lists it beside them and with its dataset."""
+    from huggingface_hub import ModelCardData
+
+    metadata = ModelCardData(library_name="lerobot", license="apache-2.0", datasets=[dataset.repo_id],
+                             tags=["robotics", "lerobot", "lerobot-quest", "action-tokenizer", tokenizer.config.type])
     names = dataset.features["action"].get("names")
     return f"""---
-library_name: lerobot
-tags: [lerobot, lerobot-quest, action-tokenizer, {tokenizer.config.type}]
-datasets: [{dataset.repo_id}]
+{metadata.to_yaml()}
 ---
 # Action tokenizer ({tokenizer.config.type}) for `{dataset.repo_id}`
 
@@ -203,11 +226,40 @@ def train_tokenizer(cfg: TrainTokenizerConfig) -> tuple[ActionTokenizer, dict[st
     final_metrics = evaluate(tokenizer, chunks, val_frames if len(val_frames) else train_frames, device=cfg.device)
     card = model_card(cfg, dataset, tokenizer, final_metrics, len(train_episodes), len(val_episodes))
     tokenizer.save_pretrained(out / "tokenizer", card)
-    (out / "tokenizer" / "metrics.json").write_text(json.dumps(final_metrics, indent=2))
+    (out / "tokenizer" / METRICS_NAME).write_text(json.dumps(final_metrics, indent=2))
     logging.info("final held-out metrics %s; tokenizer written to %s", final_metrics, out / "tokenizer")
     if cfg.push_to_hub:
-        logging.info("pushed to %s", tokenizer.push_to_hub(cfg.repo_id, model_card=card))
+        logging.info("pushed to %s", push_trained_tokenizer(out / "tokenizer", cfg.repo_id))
     return tokenizer, final_metrics
+
+
+def push_trained_tokenizer(folder: Path, repo_id: str, token: str | bool | None = None) -> str:
+    """Upload the saved tokenizer folder as it is; a failure becomes a `PushError` sentence naming the repo, the
+    cause and the local copy, with the command that pushes it again (training is never lost to a push)."""
+    try:
+        return upload_tokenizer_folder(folder, repo_id, token=token)
+    except Exception as err:  # whatever stopped the upload, the tokenizer is already saved
+        raise PushError(f"the tokenizer was trained and saved in {folder}, but pushing it to the Hub repo "
+                        f"{repo_id!r} failed: {_push_failure_cause(err)}. Push it again with: "
+                        f"hf upload {shlex.quote(repo_id)} {shlex.quote(str(folder))} .") from err
+
+
+def _push_failure_cause(err: Exception) -> str:
+    """What stopped an upload, in the user's terms: offline mode, authentication, the network or the repo id."""
+    import httpx
+    from huggingface_hub import constants
+    from huggingface_hub.errors import HfHubHTTPError, HFValidationError, OfflineModeIsEnabled
+
+    if isinstance(err, OfflineModeIsEnabled):
+        return "HF_HUB_OFFLINE is set (set HF_HUB_OFFLINE=0 to push)"
+    if isinstance(err, HFValidationError):
+        return f"--repo_id is not a valid repo id ({err})"
+    if isinstance(err, HfHubHTTPError) and err.response is not None and err.response.status_code in (401, 403):
+        return ("authentication: no token, an invalid one or one without write access to it (log in with "
+                "`hf auth login` or set HF_TOKEN to a write token)")
+    if isinstance(err, httpx.TransportError):
+        return f"network: {constants.ENDPOINT} could not be reached ({type(err).__name__}: {err})"
+    return f"{type(err).__name__}: {err}"
 
 
 def _save_checkpoint(out: Path, step: int, tokenizer: ActionTokenizer, optimizer, scheduler) -> None:
