@@ -6,12 +6,13 @@ fresh HF_HOME: huggingface_hub reads those when it is imported, and the test pro
 Fast tier: push_to_hub / from_pretrained from Python in one fresh process (re-push, revisions, private repos, a
 policy repo's tokenizer/, a folder of any repo, the refusals, push failures). Slow tier: the CLIs
 (lerobot-quest-tokenizer train --push_to_hub, lerobot-train --policy.push_to_hub / --policy.tokenizer_path /
---policy.path, lerobot-eval --policy.path with Hub ids).
+--policy.path, lerobot-eval --policy.path with Hub ids). The one request routed: LeRobot's policy push validates its
+model card with huggingface_hub's RepoCard.validate, which posts to https://huggingface.co/api/validate-yaml whatever
+HF_ENDPOINT says; the lerobot-train processes these tests start send it to the local server (ROUTED_LEROBOT_TRAIN).
 """
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import shlex
@@ -20,6 +21,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,7 +30,6 @@ import torch
 from huggingface_hub import ModelCard
 from safetensors.torch import load, load_file
 
-from lerobot_quest.tokenizers.base import TOKENIZER_FILES
 from tests.conftest import (
     BIN,
     TINY_QUEST,
@@ -44,6 +45,8 @@ from tests.conftest import (
 REPO_ROOT = Path(__file__).resolve().parents[1]
 HUB_SERVER = Path(__file__).resolve().parents[2] / "shared" / "hub_server" / "hub_server.py"
 TOKEN, USER = "hf_local_test", "tester"
+# What a trained tokenizer folder holds, locally and on the Hub (spelled out: the package's own list is under test).
+TOKENIZER_FOLDER = ["README.md", "config.json", "metrics.json", "model.safetensors"]
 SERVER_LIFETIME_S = 1500  # the whole module, slow tier included, with room to spare
 SMALL_TOKENIZER = ["--tokenizer.hidden_dim=32", "--tokenizer.n_heads=2", "--tokenizer.encoder_layers=1",
                    "--tokenizer.decoder_layers=1", "--tokenizer.chunk_size=8", "--batch_size=32", "--steps=4",
@@ -70,7 +73,7 @@ class Hub:
 
 
 @pytest.fixture(scope="module")
-def hub(tmp_path_factory) -> Hub:
+def hub(tmp_path_factory) -> Iterator[Hub]:
     """The stand-in server on a free port (it writes the port file), for this module's lifetime at most; stopped
     by its PID."""
     if not HUB_SERVER.is_file():
@@ -88,7 +91,8 @@ def hub(tmp_path_factory) -> Hub:
             pytest.fail(f"the Hub stand-in did not start: {(root / 'server.log').read_text()[-2000:]}")
         time.sleep(0.05)
     yield Hub(f"http://127.0.0.1:{int(port_file.read_text())}", root / "store")
-    os.kill(proc.pid, signal.SIGTERM)
+    if proc.poll() is None:  # not yet gone by its lifetime
+        os.kill(proc.pid, signal.SIGTERM)
     proc.wait(timeout=30)
     log.close()
 
@@ -104,33 +108,39 @@ def run_python(code: str, env: dict[str, str], *args: str) -> subprocess.Complet
 # ---- fast tier: push_to_hub and from_pretrained from Python, in one fresh process --------------------------------
 
 PYTHON_ROUND_TRIP = r'''
-"""Pushes and pulls through the real client; what the tests check is written to argv[1] as JSON."""
-import json, os, sys
+"""Pushes and pulls through the real client; what the tests check is written to argv[1] as JSON. Each section
+runs on its own: one that raises is recorded under "errors" and the others still run."""
+import json, os, sys, traceback
 from pathlib import Path
 
 import torch
 from huggingface_hub import HfApi
 
 from lerobot_quest.tokenizers import ActionTokenizer, FSQSkillTokenizer
-from lerobot_quest.tokenizers.training import PushError, push_trained_tokenizer
 from lerobot_quest.tokenizers.base import upload_tokenizer_folder
+from lerobot_quest.tokenizers.training import push_trained_tokenizer
 from tests.conftest import tiny_fsq
 
 out, work = Path(sys.argv[1]), Path(sys.argv[2])
-facts = {}
+facts = {"errors": {}}
 api = HfApi()
 torch.manual_seed(0)
 tokenizer = FSQSkillTokenizer(tiny_fsq(action_dim=3)).eval()
 actions = torch.rand(4, 8, 3) * 2 - 1
-codes = tokenizer.encode(actions)
+# A saved folder as lerobot-quest-tokenizer train leaves it (model card, metrics), and a stray file.
+folder = work / "saved"
+tokenizer.save_pretrained(folder, model_card="---\nlibrary_name: lerobot\n---\n# card\n")
+(folder / "metrics.json").write_text('{"recon_l1": 0.5}')
+(folder / "notes.txt").write_text("not part of a tokenizer")
 
 
-def same(loaded) -> bool:
-    """The same weights, codes and decoded actions as `tokenizer` (bit for bit)."""
-    state = loaded.state_dict()
-    return (state.keys() == tokenizer.state_dict().keys()
-            and all(torch.equal(state[k], v) for k, v in tokenizer.state_dict().items())
-            and torch.equal(loaded.encode(actions), codes) and torch.equal(loaded.decode(codes), tokenizer.decode(codes)))
+def same(loaded, expected=tokenizer) -> bool:
+    """The same weights, codes and decoded actions as `expected` (bit for bit)."""
+    state, want = loaded.state_dict(), expected.state_dict()
+    codes = expected.encode(actions)
+    return (state.keys() == want.keys() and all(torch.equal(state[k], v) for k, v in want.items())
+            and torch.equal(loaded.encode(actions), codes)
+            and torch.equal(loaded.decode(codes), expected.decode(codes)))
 
 
 def error(call) -> str:
@@ -141,82 +151,104 @@ def error(call) -> str:
     return "no error"
 
 
+def section(run):
+    try:
+        run()
+    except Exception:
+        facts["errors"][run.__name__] = traceback.format_exc()[-3000:]
+
+
 def commits(repo_id: str) -> list[str]:
     return [c.commit_id for c in api.list_repo_commits(repo_id)]
 
 
-# A tokenizer repo: the first push, a re-push of the same weights, then changed weights.
-repo = tokenizer.push_to_hub("tester/tok")
-first = commits(repo)
-tokenizer.push_to_hub(repo)
-facts["commits_after_repush"] = len(commits(repo)) - len(first)
-facts["loaded_by_hub_id"] = same(ActionTokenizer.from_pretrained(repo))
-original = {k: v.clone() for k, v in tokenizer.state_dict().items()}
-with torch.no_grad():
-    next(tokenizer.parameters()).add_(1.0)
-codes = tokenizer.encode(actions)
-tokenizer.push_to_hub(repo)
-facts["commits_after_change"] = len(commits(repo)) - len(first)
-facts["main_is_new"] = same(ActionTokenizer.from_pretrained(repo))
-pinned = ActionTokenizer.from_pretrained(repo, revision=first[0])
-facts["revision_pins_old"] = all(torch.equal(pinned.state_dict()[k], v) for k, v in original.items())
-facts["revision_is_not_new"] = not same(pinned)
+@section
+def repush_and_revisions():
+    repo = tokenizer.push_to_hub("tester/tok")
+    first = commits(repo)
+    tokenizer.push_to_hub(repo)
+    facts["commits_after_repush"] = len(commits(repo)) - len(first)
+    facts["loaded_by_hub_id"] = same(ActionTokenizer.from_pretrained(repo))
+    changed = FSQSkillTokenizer(tiny_fsq(action_dim=3)).eval()
+    changed.load_state_dict(tokenizer.state_dict())
+    with torch.no_grad():
+        next(changed.parameters()).add_(1.0)
+    changed.push_to_hub(repo)
+    facts["commits_after_change"] = len(commits(repo)) - len(first)
+    facts["main_is_new"] = same(ActionTokenizer.from_pretrained(repo), changed)
+    facts["revision_pins_old"] = same(ActionTokenizer.from_pretrained(repo, revision=first[0]))
 
-# A saved folder goes up as it is: card and metrics, nothing else.
-folder = work / "saved"
-tokenizer.save_pretrained(folder, model_card="---\nlibrary_name: lerobot\n---\n# card\n")
-(folder / "metrics.json").write_text('{"recon_l1": 0.5}')
-(folder / "notes.txt").write_text("not part of a tokenizer")
-upload_tokenizer_folder(folder, "tester/folder")
-facts["folder_files"] = sorted(api.list_repo_files("tester/folder"))
 
-# A private repo is read with the token only.
-tokenizer.push_to_hub("tester/secret", private=True)
-token = os.environ.pop("HF_TOKEN")
-facts["private_without_token"] = error(lambda: ActionTokenizer.from_pretrained("tester/secret"))
-os.environ["HF_TOKEN"] = token
-facts["private_with_token"] = same(ActionTokenizer.from_pretrained("tester/secret"))
+@section
+def folder_upload():
+    upload_tokenizer_folder(folder, "tester/folder")
+    facts["folder_files"] = sorted(api.list_repo_files("tester/folder"))
 
-# A policy repo in lerobot-train's layout (config.json and weights at the root, the tokenizer in tokenizer/):
-# only tokenizer/ is downloaded.
-policy = work / "policy"
-tokenizer.save_pretrained(policy / "tokenizer")
-(policy / "config.json").write_text(json.dumps({"type": "quest", "input_features": {}, "output_features": {}}))
-(policy / "model.safetensors").write_bytes(b"\0" * 1_000_000)
-api.create_repo("tester/policy")
-api.upload_folder(repo_id="tester/policy", folder_path=policy)
-facts["policy_repo"] = same(ActionTokenizer.from_pretrained("tester/policy"))
-facts["policy_repo_subfolder_form"] = same(ActionTokenizer.from_pretrained("tester/policy/tokenizer"))
-snapshots = Path(os.environ["HF_HOME"]) / "hub" / "models--tester--policy" / "snapshots"
-facts["policy_downloaded"] = sorted(p.relative_to(s).as_posix() for s in snapshots.iterdir() for p in s.rglob("*")
-                                    if p.is_file())
 
-# A tokenizer in a folder of any repo, and repos that hold none.
-api.create_repo("tester/misc")
-api.upload_folder(repo_id="tester/misc", folder_path=folder, path_in_repo="tokenizers/fsq")
-facts["subfolder"] = same(ActionTokenizer.from_pretrained("tester/misc/tokenizers/fsq"))
-(policy / "tokenizer" / "config.json").unlink()
-(policy / "tokenizer" / "model.safetensors").unlink()
-api.create_repo("tester/act")
-api.upload_folder(repo_id="tester/act", folder_path=policy)
-facts["neither_policy"] = error(lambda: ActionTokenizer.from_pretrained("tester/act"))
-facts["neither_root"] = error(lambda: ActionTokenizer.from_pretrained("tester/misc"))
-facts["neither_folder"] = error(lambda: ActionTokenizer.from_pretrained("tester/misc/tokenizers"))
-facts["no_such_repo"] = error(lambda: ActionTokenizer.from_pretrained("tester/nothing"))
+@section
+def private_repo():
+    tokenizer.push_to_hub("tester/secret", private=True)
+    token = os.environ.pop("HF_TOKEN")
+    facts["private_without_token"] = error(lambda: ActionTokenizer.from_pretrained("tester/secret"))
+    os.environ["HF_TOKEN"] = token
+    facts["private_with_token"] = same(ActionTokenizer.from_pretrained("tester/secret"))
 
-# A failed push names the repo, the cause and the local copy.
-facts["bad_token"] = error(lambda: push_trained_tokenizer(folder, "tester/pushed", token="hf_wrong"))
-facts["no_token"] = error(lambda: push_trained_tokenizer(folder, "tester/pushed", token=False))
-facts["bad_repo_id"] = error(lambda: push_trained_tokenizer(folder, "tester/bad name"))
+
+@section
+def policy_repos():
+    # lerobot-train's layout: config.json and weights at the root, the tokenizer in tokenizer/.
+    policy = work / "policy"
+    tokenizer.save_pretrained(policy / "tokenizer")
+    (policy / "config.json").write_text(json.dumps({"type": "quest", "input_features": {}, "output_features": {}}))
+    (policy / "model.safetensors").write_bytes(b"\0" * 1_000_000)
+    api.create_repo("tester/policy")
+    api.upload_folder(repo_id="tester/policy", folder_path=policy)
+    facts["policy_repo"] = same(ActionTokenizer.from_pretrained("tester/policy"))
+    facts["policy_repo_subfolder_form"] = same(ActionTokenizer.from_pretrained("tester/policy/tokenizer"))
+    snapshots = Path(os.environ["HF_HOME"]) / "hub" / "models--tester--policy" / "snapshots"
+    facts["policy_downloaded"] = sorted(p.relative_to(s).as_posix() for s in snapshots.iterdir()
+                                        for p in s.rglob("*") if p.is_file())
+    # A policy without a tokenizer/ (LeRobot's own policies).
+    for name in ("config.json", "model.safetensors"):
+        (policy / "tokenizer" / name).unlink()
+    api.create_repo("tester/act")
+    api.upload_folder(repo_id="tester/act", folder_path=policy)
+    facts["neither_policy"] = error(lambda: ActionTokenizer.from_pretrained("tester/act"))
+
+
+@section
+def folders_of_any_repo():
+    api.create_repo("tester/misc")
+    api.upload_folder(repo_id="tester/misc", folder_path=folder, path_in_repo="tokenizers/fsq")
+    facts["subfolder"] = same(ActionTokenizer.from_pretrained("tester/misc/tokenizers/fsq"))
+    facts["neither_root"] = error(lambda: ActionTokenizer.from_pretrained("tester/misc"))
+    facts["neither_folder"] = error(lambda: ActionTokenizer.from_pretrained("tester/misc/tokenizers"))
+    facts["no_such_repo"] = error(lambda: ActionTokenizer.from_pretrained("tester/nothing"))
+
+
+@section
+def failed_pushes():
+    facts["bad_token"] = error(lambda: push_trained_tokenizer(folder, "tester/pushed", token="hf_wrong"))
+    facts["no_token"] = error(lambda: push_trained_tokenizer(folder, "tester/pushed", token=False))
+    facts["bad_repo_id"] = error(lambda: push_trained_tokenizer(folder, "tester/bad name"))
+
+
 out.write_text(json.dumps(facts, indent=1))
 '''
 
 
+class Facts(dict):
+    """The round trip's facts; one its section did not reach fails the test with that section's traceback."""
+
+    def __missing__(self, key: str):
+        pytest.fail(f"the round trip never recorded {key!r}: {self['errors']}")
+
+
 @pytest.fixture(scope="module")
-def python_round_trip(hub, tmp_path_factory) -> dict:
+def python_round_trip(hub, tmp_path_factory) -> Facts:
     work = tmp_path_factory.mktemp("python_round_trip")
     run_python(PYTHON_ROUND_TRIP, hub.env(work / "hf_home"), str(work / "facts.json"), str(work))
-    return {**load_json(work / "facts.json"), "work": work}
+    return Facts(load_json(work / "facts.json"), work=work)
 
 
 def test_push_then_load_by_hub_id_gives_the_same_tokenizer(python_round_trip):
@@ -230,11 +262,11 @@ def test_repush_of_unchanged_weights_makes_no_commit(python_round_trip):
 
 def test_a_revision_pins_the_old_weights(python_round_trip):
     assert python_round_trip["main_is_new"], "main does not hold the last push"
-    assert python_round_trip["revision_pins_old"] and python_round_trip["revision_is_not_new"]
+    assert python_round_trip["revision_pins_old"], "the first commit did not give the first weights"
 
 
 def test_a_saved_folder_is_pushed_whole_and_nothing_else(python_round_trip):
-    assert python_round_trip["folder_files"] == sorted([".gitattributes", *TOKENIZER_FILES])
+    assert python_round_trip["folder_files"] == sorted([".gitattributes", *TOKENIZER_FOLDER])
 
 
 def test_a_private_repo_needs_the_token(python_round_trip):
@@ -345,9 +377,20 @@ def pushed_tokenizer(hub, metaworld_dataset, tmp_path_factory) -> Path:
 
 
 @pytest.mark.slow
+def test_cli_push_in_offline_mode_is_refused_before_training(metaworld_dataset, tmp_path):
+    proc = tokenizer_train(metaworld_dataset, tmp_path / "run", "--push_to_hub=true", "--repo_id=tester/offline",
+                           env=cli_env(), check=False)
+    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr[-3000:]
+    assert proc.stderr.strip().endswith("lerobot-quest-tokenizer train: --push_to_hub=true but HF_HUB_OFFLINE is set, "
+                                        "so nothing could be pushed: set HF_HUB_OFFLINE=0, or train without "
+                                        "--push_to_hub and push the tokenizer/ folder later with `hf upload`")
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.slow
 def test_cli_push_holds_the_local_tokenizer_with_lerobot_metadata(hub, pushed_tokenizer):
     local = {p.name: p.read_bytes() for p in (pushed_tokenizer / "tokenizer").iterdir()}
-    assert sorted(local) == sorted(TOKENIZER_FILES)
+    assert sorted(local) == TOKENIZER_FOLDER
     assert hub.files("tester/mw-fsq") == local
     card = ModelCard(local["README.md"].decode())
     assert card.data.library_name == "lerobot" and card.data.datasets == ["local/mw_two_tasks"]
@@ -376,7 +419,7 @@ def test_cli_pushed_tokenizer_loads_by_hub_id_in_a_fresh_process(hub, pushed_tok
     assert_tensors_equal(pulled["state"], local["state"], "the pulled tokenizer")
     assert torch.equal(pulled["codes"], local["codes"]) and torch.equal(pulled["decoded"], local["decoded"])
     snapshot = next((tmp_path / "hf_home" / "hub" / "models--tester--mw-fsq" / "snapshots").iterdir())
-    assert sorted(p.name for p in snapshot.iterdir()) == sorted(TOKENIZER_FILES)
+    assert sorted(p.name for p in snapshot.iterdir()) == TOKENIZER_FOLDER
 
 
 def closed_port() -> int:
@@ -394,10 +437,10 @@ def test_cli_push_failure_keeps_the_tokenizer_and_says_how_to_push_again(hub, me
         env["HF_ENDPOINT"] = f"http://127.0.0.1:{closed_port()}"
     proc = tokenizer_train(metaworld_dataset, out, "--push_to_hub=true", f"--repo_id={repo}", env=env, check=False)
     cause = "authentication: " if failure == "no token" else f"network: {env['HF_ENDPOINT']} could not be reached"
-    expected = (f"lerobot-quest-tokenizer train: the tokenizer was trained and saved in {out / 'tokenizer'}, but pushing "
-                f"it to the Hub repo {repo!r} failed: {cause}")
+    expected = (f"lerobot-quest-tokenizer train: the tokenizer was trained and saved in {out / 'tokenizer'}, but "
+                f"pushing it to the Hub repo {repo!r} failed: {cause}")
     assert proc.returncode == 1 and expected in proc.stderr and "Traceback" not in proc.stderr, proc.stderr[-3000:]
-    assert sorted(p.name for p in (out / "tokenizer").iterdir()) == sorted(TOKENIZER_FILES)
+    assert sorted(p.name for p in (out / "tokenizer").iterdir()) == TOKENIZER_FOLDER
     # The command the sentence gives pushes it, once the cause is gone.
     command = re.search(r"Push it again with: (hf upload .*)$", proc.stderr.strip()).group(1)
     subprocess.run([str(BIN / "hf"), *shlex.split(command)[1:]], check=True, capture_output=True, timeout=120,
@@ -430,25 +473,32 @@ def test_quest_trains_with_a_tokenizer_repo_by_hub_id(hub, pushed_tokenizer, met
 @pytest.mark.slow
 def test_quest_vqbet_pushed_then_trained_with_its_tokenizer_by_policy_hub_id(hub, metaworld_dataset, tmp_path):
     """The tokenizer/ folder of a policy pushed by lerobot-train, read by the policy's Hub id: only that folder is
-    downloaded."""
+    downloaded. The push's model-card validation request (RepoCard.validate, a fixed huggingface.co URL) is routed
+    to the local server in the lerobot-train process this test starts, and nowhere else (ROUTED_LEROBOT_TRAIN)."""
     pushed = tmp_path / "pushed" / "run"
     train_and_push(hub, metaworld_dataset, pushed, "tester/vqbet-policy", *TINY_VQBET)
     assert "tokenizer/model.safetensors" in hub.files("tester/vqbet-policy")
     run = tmp_path / "reuse" / "run"
+    checkpoint = pushed / "checkpoints" / "last" / "pretrained_model"
     assert_trained_frozen_from_hub(hub, metaworld_dataset, run, "tester/vqbet-policy",
-                                   pushed / "checkpoints" / "last" / "pretrained_model" / "tokenizer" / "model.safetensors",
-                                   *TINY_VQBET)
+                                   checkpoint / "tokenizer" / "model.safetensors", *TINY_VQBET)
     snapshot = next((run.parent / "hf_home" / "hub" / "models--tester--vqbet-policy" / "snapshots").iterdir())
     assert sorted(p.relative_to(snapshot).as_posix() for p in snapshot.rglob("*") if p.is_file()) == [
         "tokenizer/config.json", "tokenizer/model.safetensors"]
 
 
-def episodes(output_dir: Path) -> list[dict]:
-    return load_json(output_dir / "eval_info.json")["per_episode"]
+def episodes(output_dir: Path) -> list[tuple[float, float, bool]]:
+    """Each episode's sum and max reward and success, from lerobot-eval's eval_info.json."""
+    metrics = load_json(output_dir / "eval_info.json")["per_task"][0]["metrics"]
+    return list(zip(metrics["sum_rewards"], metrics["max_rewards"], metrics["successes"], strict=True))
 
 
 @pytest.mark.slow
 def test_quest_pushed_by_lerobot_train_evaluates_and_fine_tunes_by_hub_id(hub, metaworld_dataset, tmp_path):
+    """lerobot-train --policy.push_to_hub=true (its model-card validation request, RepoCard.validate's fixed
+    huggingface.co URL, routed to the local server in that lerobot-train process only: ROUTED_LEROBOT_TRAIN), then
+    lerobot-eval --policy.path=<hub id> plays the local checkpoint's episodes, and lerobot-train --policy.path=<hub
+    id> fine-tunes from the pushed weights."""
     run = tmp_path / "pushed" / "run"
     train_and_push(hub, metaworld_dataset, run, "tester/quest-policy", *TINY_QUEST)
     local = run / "checkpoints" / "last" / "pretrained_model"
@@ -460,12 +510,15 @@ def test_quest_pushed_by_lerobot_train_evaluates_and_fine_tunes_by_hub_id(hub, m
     env = hub.env(tmp_path / "eval_home", token=None)
     from_hub = eval_on_metaworld("tester/quest-policy", tmp_path / "eval_hub", env=env)
     from_local = eval_on_metaworld(local, tmp_path / "eval_local")
-    assert from_hub == from_local and episodes(tmp_path / "eval_hub") == episodes(tmp_path / "eval_local")
+    outcome = ("avg_sum_reward", "avg_max_reward", "pc_success", "n_episodes")
+    assert {k: from_hub[k] for k in outcome} == {k: from_local[k] for k in outcome}
+    assert episodes(tmp_path / "eval_hub") == episodes(tmp_path / "eval_local")
     # Fine-tuning from the Hub id starts from the pushed weights (stage 2: the tokenizer stays frozen).
     tuned = tmp_path / "tuned" / "run"
     proc = train(metaworld_dataset, tuned, "--policy.path=tester/quest-policy", "--policy.device=cpu",
-                 "--policy.push_to_hub=false", "--steps=1", "--save_freq=1", env=hub.env(tmp_path / "tuned" / "hf_home"))
+                 "--policy.push_to_hub=false", "--steps=1", "--save_freq=1",
+                 env=hub.env(tmp_path / "tuned" / "hf_home"))
     assert "stage:1.000" not in proc.stdout + proc.stderr
     assert_tensors_equal(frozen_tokenizer_of(tuned), load_file(local / "tokenizer" / "model.safetensors"),
                          "the fine-tuned policy's tokenizer")
-    assert json.loads((tuned / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())["type"] == "quest"
+    assert load_json(tuned / "checkpoints" / "last" / "pretrained_model" / "config.json")["type"] == "quest"

@@ -18,13 +18,8 @@ from tqdm import tqdm
 
 from lerobot_quest.data.action_chunks import ActionChunks
 from lerobot_quest.optim import TwoStageCosineSchedulerConfig
-from lerobot_quest.tokenizers.base import (
-    METRICS_NAME,
-    ActionTokenizer,
-    ActionTokenizerConfig,
-    make_tokenizer,
-    upload_tokenizer_folder,
-)
+from lerobot_quest.tokenizers.base import (METRICS_NAME, ActionTokenizer, ActionTokenizerConfig, make_tokenizer,
+                                           upload_tokenizer_folder)
 from lerobot_quest.tokenizers.fsq import FSQTokenizerConfig
 from lerobot_quest.tokenizers.normalization import ActionNormalization
 
@@ -79,7 +74,8 @@ class TrainTokenizerConfig:
             raise ValueError(f"--val_fraction must be in [0, 1), got {self.val_fraction}")
         if not self.lr > 0:
             raise ValueError(f"--lr must be > 0, got {self.lr}")
-        if self.push_to_hub:
+        if self.push_to_hub:  # what can be known before training, so that no run ends unable to push
+            from huggingface_hub import is_offline_mode
             from huggingface_hub.errors import HFValidationError
             from huggingface_hub.utils import validate_repo_id
 
@@ -89,6 +85,10 @@ class TrainTokenizerConfig:
                 validate_repo_id(self.repo_id)
             except HFValidationError as err:
                 raise ValueError(f"--repo_id={self.repo_id} is not a Hub repo id ({err})") from err
+            if is_offline_mode():
+                raise ValueError("--push_to_hub=true but HF_HUB_OFFLINE is set, so nothing could be pushed: set "
+                                 "HF_HUB_OFFLINE=0, or train without --push_to_hub and push the tokenizer/ folder "
+                                 "later with `hf upload`")
 
 
 def split_episodes(episodes: torch.Tensor, val_fraction: float, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
