@@ -22,7 +22,9 @@ from lerobot_quest.envs.ant import ANT_EPISODE_LENGTH, ANT_GOALS, AntMultimodalE
 PEERS = {"quest": (f"--policy=include {PRESETS / 'quest_cpu.yaml'}",),
          "quest_vqbet": (f"--policy=include {PRESETS / 'quest_vqbet_ant.yaml'}",),
          "diffusion": DIFFUSION, "act": ACT}
-MODES = {"quick": Budget(demos=200, epochs=10, tokenizer_epochs=2, batch_size=64, episodes=50, curve_every=2,
+# 200 demonstrations are ~126k frames (~630 steps each): 2k updates an epoch at batch 64, against Kitchen's 680, so
+# the quick mode trains 4 epochs (one on the tokenizer); quest_vqbet's preset sees a window of 100 frames.
+MODES = {"quick": Budget(demos=200, epochs=4, tokenizer_epochs=1, batch_size=64, episodes=50, curve_every=2,
                          record_workers=2)}
 
 

@@ -58,7 +58,7 @@ def spec(name: str, obs_type: str, peers: dict, paper: dict, title: str) -> Spec
                 peers=peers, modes=MODES, goals=task_flags, n_goals=4, n_orders_from=7, paper=paper,
                 target=3.0,
                 notes=f"Episodes of {KITCHEN_EPISODE_LENGTH} steps, recording and evaluation alike (the env's "
-                      "default 280 cuts the expert short in about half of its 4-task episodes).")
+                      "default 280 would cut 5 % of the expert's 4-task episodes short).")
 
 
 SPECS = {

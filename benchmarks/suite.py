@@ -194,10 +194,13 @@ def markdown(spec: Spec, meta: dict, budget: Budget, demos: dict, results: dict,
              f"Mode `{meta['mode']}`: {budget.demos} scripted-expert demonstrations ({meta['frames']} frames; "
              f"{meta['expert']}), {budget.epochs} epochs for every peer at batch {budget.batch_size} "
              f"({budget.tokenizer_epochs} of them on the tokenizer for {', '.join(TWO_STAGE)}), lerobot-train seeds "
-             f"{', '.join(map(str, range(budget.seeds)))}; each checkpoint evaluated by LeRobot's evaluator on "
+             f"{', '.join(map(str, meta['trained_seeds']))} of the mode's {budget.seeds}; each checkpoint evaluated by LeRobot's evaluator on "
              f"{budget.episodes} episodes of {budget.eval_length or spec.episode_length} steps (seeds {EVAL_SEED}+). "
              f"Goals: the demonstrations' {n} (more count as {n}); p_k: episodes completing >= k; entropy: of the order of the first {n} over the episodes completing "
              f"{n} (VQ-BeT's p{n}-entropy). Mean ± std over seeds. {spec.notes}", ""]
+    left_out = [peer for peer in spec.peers if peer not in results]
+    if left_out:
+        lines += [f"Not run in this call: {', '.join(left_out)}.", ""]
     columns = ["", f"goals (of {n})", "± std (seeds)", *(f"p{k}" for k in range(1, n + 1)),
                f"p{n} entropy (bits)", "distinct orders", "final loss", "train min (mean)"]
     rows = [["demonstrations", demos["goals"], None, *demos["p"], demos["entropy_bits"], demos["distinct_orders"],
