@@ -220,7 +220,7 @@ def markdown(spec: Spec, meta: dict, budget: Budget, demos: dict, results: dict,
     per_seed = "; ".join(f"{peer} " + ", ".join(f"{r['metrics']['goals']:.2f}" for r in runs.values())
                          for peer, runs in results.items())
     lines += ["", f"Per seed (goals at the last checkpoint): {per_seed}.",
-        "", f"VQ-BeT paper, Table 2 (expected goals of {n}, the released human/RL demonstrations): "
+        "", f"VQ-BeT paper, Table 2 (expected goals of {n}, on the released demonstrations): "
         + ", ".join(f"{k} {v}" for k, v in spec.paper.items()) + ".", "", "## Curves (goals, mean over seeds)", ""]
     def mean_at(runs: dict, epoch: float) -> float | None:
         values = [r["curve"][epoch]["goals"] for r in runs.values() if epoch in r["curve"]]
