@@ -22,7 +22,7 @@ import numpy as np
 from suite import Budget, Spec, main
 
 from lerobot_quest.data.kitchen import KITCHEN_EPISODE_LENGTH
-from lerobot_quest.envs.kitchen import KITCHEN_SPLIT_STATE, KitchenEnvConfig, task_distances
+from lerobot_quest.envs.kitchen import KITCHEN_SPLIT_STATE, KitchenEnvConfig, joint_positions, task_distances
 
 PRESETS = harness.CONFIGS / "policy"
 # LeRobot's peers as benchmarks/pusht.py configures them (diffusion's CPU-sized U-Net, ACT at half its width).
@@ -44,10 +44,8 @@ PAPER_IMAGE = {"VQ-BeT": 2.98, "DiffusionPolicy-T": 3.01, "DiffusionPolicy-C": 3
 
 def task_flags(columns: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Each of the seven tasks judged by the env's own criterion on the frames' 30 joint positions."""
-    state = columns["observation.state"]
-    if "observation.environment_state" in columns:
-        state = np.concatenate([state, columns["observation.environment_state"]], axis=1)
-    distances = task_distances(state)
+    distances = task_distances(joint_positions(columns["observation.state"],
+                                               columns.get("observation.environment_state")))
     return distances < 1.0, distances
 
 

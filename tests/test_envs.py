@@ -16,7 +16,8 @@ from lerobot.envs.factory import make_env
 
 from lerobot_quest.data.generate import GenerateConfig, generate
 from lerobot_quest.envs.ant import ANT_GOALS, AntMultimodalEnvConfig, ant_features
-from lerobot_quest.envs.kitchen import KITCHEN_TASKS, KitchenEnvConfig, kitchen_features, task_distances
+from lerobot_quest.envs.kitchen import (KITCHEN_TASKS, KitchenEnvConfig, joint_positions, kitchen_features,
+                                        task_distances)
 from lerobot_quest.envs.maze import MAZE_FPS, MAZE_GOALS, MazeEnvConfig, maze_features
 from lerobot_quest.envs.metaworld import (AUTHORS_CORNER2_POS, MetaWorldStateEnvConfig, metaworld_features,
                                           task_description)
@@ -199,14 +200,14 @@ def test_kitchen_split_state_and_the_task_check_on_observed_states():
     assert features["observation.environment_state"]["shape"] == (21,)
     vec, env = single_env(cfg)
     obs, _ = env.reset(seed=0)
-    state = np.concatenate([obs["agent_pos"], obs["environment_state"]])
+    state = joint_positions(obs["agent_pos"], obs["environment_state"])
     np.testing.assert_allclose(state, env._env.data.qpos, atol=1e-2)
     assert (task_distances(state[None]) > 1).all()  # nothing done at the reset
     qpos = env._env.data.qpos.copy()
     qpos[OBS_ELEMENT_INDICES["light switch"]] = OBS_ELEMENT_GOALS["light switch"]
     env.set_joint_positions(qpos)
     obs, reward, *_ = env.step(np.zeros(9))
-    done = task_distances(np.concatenate([obs["agent_pos"], obs["environment_state"]])[None])[0] < 1
+    done = task_distances(joint_positions(obs["agent_pos"], obs["environment_state"])[None])[0] < 1
     assert reward == 1.0 and done.tolist() == [task == "light switch" for task in KITCHEN_TASKS]
     vec.close()
 

@@ -35,13 +35,6 @@ TRAIN_SEED_OFFSET = 1_000_000
 # How many attempts a recording may spend per episode it keeps before it gives up on the rest.
 MAX_ATTEMPTS_PER_EPISODE = 3
 
-REWARD_FEATURES = {
-    "next.reward": {"dtype": "float32", "shape": (1,), "names": None},
-    "next.done": {"dtype": "bool", "shape": (1,), "names": None},
-    "next.success": {"dtype": "bool", "shape": (1,), "names": None},
-}
-
-
 def reward_frame(obs: dict[str, np.ndarray], action: np.ndarray, reward: float, success: bool, task: str) -> Frame:
     """A dataset frame: the env's observation (`env_frame`'s features), the action taken from it, and the env's
     answer to it (the reward, and whether it ended the episode successfully), as lerobot/pusht stores them."""
@@ -247,4 +240,3 @@ def _attempts_in_order(make_expert: Callable[[], EpisodeExpert], first: int, lim
                     attempt = pool.apply(_run_attempt, (reset_seed,))
                     store.save(reset_seed, attempt)
             yield reset_seed, attempt
-        pool.terminate()

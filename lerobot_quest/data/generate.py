@@ -20,14 +20,14 @@ import draccus
 from lerobot.utils.utils import init_logging
 
 from lerobot_quest.data.ant import AntExpert
-from lerobot_quest.data.expert import REWARD_FEATURES, AttemptStore, ExpertReport, attempts_folder, expert_episodes
+from lerobot_quest.data.expert import AttemptStore, ExpertReport, attempts_folder, expert_episodes
 from lerobot_quest.data.kitchen import KITCHEN_EPISODE_LENGTH, KitchenExpert
 from lerobot_quest.data.maze import maze_episodes
 from lerobot_quest.data.metaworld import metaworld_episodes
 from lerobot_quest.data.pusht import pusht_episodes
 from lerobot_quest.data.writer import check_root, write_dataset
 from lerobot_quest.envs.ant import ANT_EPISODE_LENGTH, ANT_FPS, ant_features
-from lerobot_quest.envs.common import OBS_TYPES, check_obs_type
+from lerobot_quest.envs.common import OBS_TYPES, REWARD_FEATURES, check_obs_type
 from lerobot_quest.envs.kitchen import (KITCHEN_DEFAULT_IMAGE_SIZE, KITCHEN_FPS, KITCHEN_OBS_TYPES, KITCHEN_TASKS,
                                         check_tasks, kitchen_features)
 from lerobot_quest.envs.maze import MAZE_FPS, maze_features

@@ -39,7 +39,7 @@ import numpy as np
 from lerobot_quest.data.expert import Attempt, reward_frame
 from lerobot_quest.data.writer import Frame
 from lerobot_quest.envs.kitchen import (KITCHEN_DEFAULT_IMAGE_SIZE, KITCHEN_TASKS, KitchenStateEnv, check_tasks,
-                                       task_distances)
+                                       joint_positions, task_distances)
 
 # Steps a recorded (and evaluated: the benchmark passes the same --env.episode_length) kitchen episode may last.
 # FrankaKitchen-v1's and VQ-BeT's 280 would cut off 5 % of this expert's 4-task episodes (over 200 attempts its 4th
@@ -97,13 +97,6 @@ def sample_task_order(reset_seed: int, tasks: Sequence[str] = KITCHEN_TASKS,
     order (one of 840 for 4 of the 7), drawn from the reset seed."""
     rng = np.random.default_rng([reset_seed, 0])
     return tuple(tasks[i] for i in rng.permutation(len(tasks))[:n_tasks])
-
-
-def full_state(obs: dict[str, np.ndarray]) -> np.ndarray:
-    """The 30-d state (robot | object joint positions) from a `KitchenStateEnv` observation of any obs_type."""
-    if "environment_state" in obs:  # obs_type environment_state_agent_pos: the same numbers, split
-        return np.concatenate([obs["agent_pos"], obs["environment_state"]])
-    return obs["agent_pos"]
 
 
 # ---- rotations -----------------------------------------------------------------------------------------------
@@ -687,7 +680,7 @@ class KitchenExpert:
         script = scripts.episode(planned)
         frames: list[Frame] = []
         for _ in range(self.episode_length):
-            scripts.observe(full_state(obs))
+            scripts.observe(joint_positions(obs["agent_pos"], obs.get("environment_state")))
             try:
                 action = next(script).astype(np.float32)
             except StopIteration:  # the scripts ended without the env reporting every planned task done

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from tqdm import tqdm
 
-from lerobot_quest.data.expert import TRAIN_SEED_OFFSET, Attempt, ExpertReport
+from lerobot_quest.data.expert import TRAIN_SEED_OFFSET, Attempt, ExpertReport, reward_frame
 from lerobot_quest.data.writer import Frame
 from lerobot_quest.envs.pusht import PUSHT_TASK, make_pusht_env
 
@@ -335,17 +335,6 @@ class PushTExpert:
         return np.asarray(path[-1], float)
 
 
-def _frame(obs: dict, action: np.ndarray, reward: float, success: bool) -> Frame:
-    frame: Frame = {"observation.state": obs["agent_pos"].astype(np.float32), "action": action,
-                    "next.reward": np.array([reward], np.float32), "next.done": np.array([success]),
-                    "next.success": np.array([success]), "task": PUSHT_TASK}
-    if "pixels" in obs:
-        frame["observation.image"] = obs["pixels"]
-    else:
-        frame["observation.environment_state"] = obs["environment_state"].astype(np.float32)
-    return frame
-
-
 def pusht_episodes(n_episodes: int, seed: int, noise: float, episode_length: int, obs_type: str,
                    report: ExpertReport | None = None, perturbation_labels: str = "executed") -> Iterator[list[Frame]]:
     """Successful expert episodes from reset seeds TRAIN_SEED_OFFSET + seed, +1, ... (at most 3x `n_episodes`
@@ -378,7 +367,7 @@ def pusht_episodes(n_episodes: int, seed: int, noise: float, episode_length: int
                 expert.replan()
             label = planned if perturbation_labels == "expert" else action
             next_obs, reward, success, truncated, info = env.step(action)
-            frames.append(_frame(obs, label, float(reward), bool(success)))
+            frames.append(reward_frame(obs, label, float(reward), bool(success), PUSHT_TASK))
             obs, coverage = next_obs, float(info["coverage"])
             if success or truncated:
                 break

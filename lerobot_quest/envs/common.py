@@ -19,6 +19,14 @@ OBS_TYPES = ("state", "pixels_state")
 FEATURES_MAP = {"action": ACTION, "agent_pos": OBS_STATE, "environment_state": OBS_ENV_STATE, "pixels": OBS_IMAGE}
 
 
+# The env's answer to each recorded step (`next.reward`, `next.done`, `next.success`), as lerobot/pusht stores it.
+REWARD_FEATURES = {
+    "next.reward": {"dtype": "float32", "shape": (1,), "names": None},
+    "next.done": {"dtype": "bool", "shape": (1,), "names": None},
+    "next.success": {"dtype": "bool", "shape": (1,), "names": None},
+}
+
+
 def check_obs_type(obs_type: str, allowed: tuple[str, ...] = OBS_TYPES, flag: str = "env.obs_type") -> str:
     """`obs_type` if the env offers it; otherwise an error naming `flag` (the env config's field, or the
     generator's `--obs_type`) and the choices."""

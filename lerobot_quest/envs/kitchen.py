@@ -151,6 +151,12 @@ class KitchenStateEnv(gym.Env):
         self._env.close()
 
 
+def joint_positions(state: np.ndarray, environment_state: np.ndarray | None = None) -> np.ndarray:
+    """The 30 joint positions (robot | objects) of an observation or of frames (..., 30), whichever layout
+    recorded them: `environment_state_agent_pos` splits them into the state and the environment state."""
+    return state if environment_state is None else np.concatenate([state, environment_state], axis=-1)
+
+
 def task_distances(states: np.ndarray, tasks: Sequence[str] = KITCHEN_TASKS) -> np.ndarray:
     """(T, 30) observed states -> (T, len(tasks)): each task's distance to its goal as a fraction of the env's
     completion threshold (< 1: complete), by FrankaKitchen-v1's own criterion (`OBS_ELEMENT_INDICES` of the

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from lerobot_quest.envs.common import check_obs_type, image_feature
+from lerobot_quest.envs.common import REWARD_FEATURES, check_obs_type, image_feature
 
 PUSHT_FPS = 10
 # LeRobot's pusht observation pairs: a 96x96 camera + the agent's position, or the T's 16-d keypoints + it.
@@ -31,9 +31,7 @@ def pusht_features(obs_type: str, image_shape: tuple[int, ...] = (96, 96, 3), re
         features["observation.environment_state"] = {
             "dtype": "float32", "shape": (16,), "names": [f"keypoint_{i}_{axis}" for i in range(8) for axis in "xy"]}
     if rewards:
-        features["next.reward"] = {"dtype": "float32", "shape": (1,), "names": None}
-        features["next.done"] = {"dtype": "bool", "shape": (1,), "names": None}
-        features["next.success"] = {"dtype": "bool", "shape": (1,), "names": None}
+        features.update(REWARD_FEATURES)
     return features
 
 
