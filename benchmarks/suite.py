@@ -207,8 +207,9 @@ def markdown(spec: Spec, meta: dict, budget: Budget, demos: dict, results: dict,
              None, None]]
     for peer, agg in summary.items():
         runs = results[peer].values()
+        losses = [r["train"]["final_loss"] for r in runs if r["train"]["final_loss"] is not None]  # none: too short to log
         rows.append([peer, agg["goals"], agg["goals_std"], *agg["p"], agg["entropy_bits"], agg["distinct_orders"],
-                     statistics.mean(r["train"]["final_loss"] or float("nan") for r in runs),
+                     statistics.mean(losses) if losses else None,
                      statistics.mean(r["train"]["wall_s"] for r in runs) / 60])
     lines += harness.md_table(columns, rows)
     steps = demos["steps"]
