@@ -5,4 +5,4 @@ cd "$(dirname "$0")/.."
 source scripts/setup.sh test
 # One worker per core; a test file stays on one worker, so its module fixtures (a recorded dataset, a trained run)
 # are built once. Most tests wait on a LeRobot CLI subprocess, so two files at a time keep both cores busy.
-python -m pytest tests -n auto --dist loadfile "$@"
+python -m pytest tests -n auto --dist loadfile --durations=15 "$@"
