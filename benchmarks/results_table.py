@@ -1,0 +1,316 @@
+"""The headline results table, generated from `benchmarks/results/*.json` so that no figure is copied by hand.
+
+Writes the table between the marker lines `<!-- results-table:start -->` and `<!-- results-table:end -->` of
+BENCHMARKS.md and README.md (everything outside them is left byte for byte). `--check` writes nothing and fails,
+naming the file, when a committed table differs from what the results files give: CI runs it, so a new results
+file or an edited one cannot leave an old figure in the docs.
+
+    .venv/bin/python benchmarks/results_table.py            # rewrite both tables
+    .venv/bin/python benchmarks/results_table.py --check    # exit 1 if either is stale
+
+Each row names its source files and how a cell is read from them (ROWS, below). Where several files measure the
+same thing, the row takes the one the write-up calls the headline and its footnote names the other runs. The
+paper column is the papers' own tables (QueST: Mete et al. 2024; VQ-BeT: Lee et al. 2024), not a results file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+START = "<!-- results-table:start -->"
+END = "<!-- results-table:end -->"
+COLUMNS = ("quest", "quest_offset (+ offset head)", "quest_vqbet", "LeRobot's best peer", "paper",
+           "budget vs the paper's", "seeds × episodes", "checkout")
+NONE = "–"
+
+
+@dataclass(frozen=True)
+class Cells:
+    """One row's measured cells and the footnote that says which run each one is."""
+
+    quest: str = NONE
+    quest_offset: str = NONE
+    quest_vqbet: str = NONE
+    peer: str = NONE
+    budget: str = NONE
+    seeds: str = NONE
+    note: str = ""
+
+
+@dataclass(frozen=True)
+class Row:
+    label: str  # Markdown, linking the write-up (paths from the repository root: README.md and BENCHMARKS.md sit there)
+    files: tuple[str, ...]  # under the results dir; empty where no results file exists yet
+    read: Callable[[list[dict]], Cells] | None  # the loaded files, in `files` order
+    paper: str = NONE
+
+
+def pm(values: list[float], digits: int = 1) -> str:
+    """Mean ± sample std (the benchmark scripts' convention), the mean alone for one value."""
+    mean = statistics.mean(values)
+    if len(values) == 1:
+        return f"{mean:.{digits}f}"
+    return f"{mean:.{digits}f} ± {statistics.stdev(values):.{digits}f}"
+
+
+def overall(success: dict[str, float]) -> float:
+    """A MetaWorld evaluation's overall success: the mean over its tasks (each evaluated on the same episodes)."""
+    return statistics.mean(success.values())
+
+
+def multitask(run_group: dict) -> list[float]:
+    """A combined MetaWorld run's multitask success, one value per pretraining seed (its last checkpoint)."""
+    return [overall(run["multitask"]) for run in run_group["runs"]]
+
+
+def fewshot(run_group: dict, variant: str = "fewshot") -> list[float]:
+    """A combined MetaWorld run's 5-shot success, one value per few-shot seed of every pretraining seed."""
+    return [overall(seed["success"]) for run in run_group["runs"] for seed in run["fewshot"].get(variant, [])]
+
+
+def ml45_multitask(files: list[dict]) -> Cells:
+    combined, second_quest = files
+    runs, meta = combined["results"], combined["meta"]
+    offset = multitask(runs["quest_offset (3 + 6 epochs)"])
+    longer = multitask(runs["quest_offset (3 + 9 epochs)"])
+    return Cells(
+        quest=pm(multitask(runs["quest (3 + 6 epochs)"])),
+        quest_offset=pm(offset),
+        quest_vqbet=pm(multitask(runs["quest_vqbet (3 + 6 epochs)"])),
+        peer=f"diffusion {pm(multitask(runs['diffusion (3 epochs)']))} (3 epochs)",
+        budget=f"{meta['demos']} of 100 demos a task, {meta['tokenizer_epochs'] + meta['prior_epochs']} of 200 epochs",
+        seeds=f"1 pretraining (quest_offset {len(offset)}) × {len(meta['tasks'])} tasks × {meta['episodes']}",
+        note=f"`metaworld_ml45_large_combined.json`, every peer at 3 + 6 epochs; quest_offset is the mean over "
+             f"pretraining seeds {', '.join(f'{v:.1f}' for v in offset)} (seed 0 alone: "
+             f"`metaworld_ml45_large_quest_offset.json`), and reaches {pm(longer)} with 3 more prior epochs "
+             f"(`metaworld_ml45_large12_quest_offset.json`). A second pretraining of plain quest "
+             f"(`metaworld_ml45_large_quest_no_decoder.json`, not in the combined file) gives "
+             f"{overall(second_quest['results']['quest']['multitask']):.1f}. The paper trains on 100 demos a task "
+             f"from the camera (this row: the 39-d state); its 200 epochs (100 a stage) are the authors' configs', the "
+             f"paper states none.")
+
+
+def ml45_fewshot(files: list[dict]) -> Cells:
+    combined, second_quest, offset_seed0 = files
+    runs, meta = combined["results"], combined["meta"]
+    offset = fewshot(runs["quest_offset (3 + 6 epochs)"])
+    quest = fewshot(runs["quest (3 + 6 epochs)"])
+    second = [overall(seed["success"]) for seed in second_quest["results"]["quest"]["fewshot"]["fewshot"]]
+    seed0 = [overall(seed["success"]) for seed in offset_seed0["results"]["quest_offset"]["fewshot"]["fewshot"]]
+    return Cells(
+        quest=pm(quest),
+        quest_offset=pm(offset),
+        quest_vqbet=pm(fewshot(runs["quest_vqbet (3 + 6 epochs)"])),
+        peer=f"diffusion {pm(fewshot(runs['diffusion (3 epochs)']))} (3 epochs)",
+        budget=f"{meta['finetune_epochs']} of 100 fine-tuning epochs",
+        seeds=f"{len(quest)} seeds (quest_offset {len(offset)} runs) × {len(meta['held_out'])} tasks × "
+              f"{meta['shot_episodes']}",
+        note=f"`metaworld_ml45_large_combined.json`, the last checkpoint of the 9-epoch pretraining's fine-tuning (the "
+             f"paper reports the best of 10 and fine-tunes 100 epochs, App. E.1). quest: "
+             f"the 2026-12-16 pretraining; a second pretraining of the same command "
+             f"(`metaworld_ml45_large_quest_no_decoder.json`) gives {pm(second)}. quest_offset: {len(offset)} runs "
+             f"over two pretraining seeds; pretraining seed 0's {len(seed0)} alone give {pm(seed0)} "
+             f"(`metaworld_ml45_large_quest_offset_fewshot.json`).")
+
+
+def pusht_state(files: list[dict]) -> Cells:
+    medium, offset0, offset1 = files
+    runs, meta = medium["results"]["state"], medium["meta"]
+    coverage = {peer: run["metrics"]["final_coverage"] for peer, run in runs.items()}
+    offset = [f["results"]["state"]["quest_offset"]["metrics"]["final_coverage"] for f in (offset0, offset1)]
+    best = max(("diffusion", "act"), key=coverage.__getitem__)
+    epochs = meta["tokenizer_epochs"] + meta["prior_epochs"]
+    return Cells(
+        quest=f"{coverage['quest']:.3f}",
+        quest_offset=f"{statistics.mean(offset):.3f} ({', '.join(f'{v:.3f}' for v in offset)})",
+        quest_vqbet=f"{coverage['quest_vqbet']:.3f}",
+        peer=f"{best} {coverage[best]:.3f}",
+        budget=f"{epochs} of 2,000 epochs, {meta['demos']} of 206 demos",
+        seeds=f"1 training seed (quest_offset 2) × {meta['episodes']}",
+        note="Final coverage at 35 epochs, `pusht_medium.json` (quest: `quest_pusht.yaml` without the offset head, "
+             "as at 30f0be5) and `pusht_medium_quest_offset{,_seed1}.json` (training seeds 0 and 1; the head has "
+             "been the preset's default since). LeRobot's peers: diffusion and act.")
+
+
+def pusht_image(files: list[dict]) -> Cells:
+    (combined,) = files
+    runs, meta = combined["results"]["image"], combined["meta"]
+
+    def cell(peer: str) -> str:
+        return f"{runs[peer]['metrics']['final_coverage']:.3f} ({runs[peer]['epochs']} epochs)"
+
+    best = max(("act", "diffusion", "vqbet"), key=lambda peer: runs[peer]["metrics"]["final_coverage"])
+    own = runs["quest"]["own_runs"]
+    return Cells(
+        quest_offset=cell("quest"),
+        quest_vqbet=cell("quest_vqbet"),
+        peer=f"{best} {cell(best)}",
+        budget=f"{runs['quest']['epochs']} of 2,000 epochs, {meta['demos']} of 206 demos",
+        seeds=f"1 × {meta['episodes']}",
+        note="`pusht_medium_image.json` (96x96 camera + agent position): quest is `quest_pusht.yaml`, whose offset "
+             "head is on, hence the quest_offset column. LeRobot's and quest_vqbet's image runs are capped by the "
+             "CPU; at their budgets quest's own shorter runs give "
+             + ", ".join(f"{run['metrics']['final_coverage']:.3f} ({run['epochs']} epochs)" for run in own.values())
+             + ".")
+
+
+def metaworld_camera(files: list[dict]) -> Cells:
+    medium, quick_quest, quick_offset = files
+    meta, quick_meta = medium["meta"], quick_offset["meta"]
+    quick = {name: overall(f["results"][name]["multitask"])
+             for name, f in (("quest", quick_quest), ("quest_offset", quick_offset))}
+    return Cells(
+        quest=f"{overall(medium['results']['quest']['multitask']):.0f}",
+        budget=f"{meta['demos']} of 100 demos a task, {meta['tokenizer_epochs'] + meta['prior_epochs']} of 200 "
+               f"epochs, {len(meta['tasks'])} of 45 tasks",
+        seeds=f"1 × {len(meta['tasks'])} tasks × {meta['episodes']}",
+        note=f"`metaworld_ml45_medium_pixels_robot_state_quest.json`: the medium mode, the QueST authors' "
+             f"observation (128x128 corner2 camera + hand and gripper, no object state). quest_offset ran from the "
+             f"camera in the quick mode only ({quick_meta['demos']} demos, "
+             f"{quick_meta['tokenizer_epochs'] + quick_meta['prior_epochs']} epochs: {quick['quest_offset']:.0f} "
+             f"against quest's {quick['quest']:.0f}, `metaworld_ml45_pixels_robot_state_quest{{,_offset}}.json`). "
+             f"The paper column is its QueST rows of these 5 tasks after 45-task training.")
+
+
+def speed(files: list[dict], field: str, digits: int, note: str) -> Cells:
+    (data,) = files
+    rows = {row["policy"]: row for row in data["rows"] if row["setting"] == "image"}
+
+    def value(policy: str) -> float:
+        row = rows[policy]
+        return row[field] if field in row else row["latency"][field]
+
+    def ms(policy: str) -> str:
+        return f"{value(policy):.{digits}f} ms"
+
+    best = min(("vqbet", "diffusion"), key=value)
+    return Cells(
+        quest=ms("quest"),
+        quest_vqbet=ms("quest_vqbet"),
+        peer=f"{best} {ms(best)}",
+        seeds=(f"{data['meta']['train_timed_steps']} timed steps" if field == "stage2_ms"
+               else f"{rows['quest']['latency']['calls']} calls"),
+        note=note)
+
+
+def training_step(files: list[dict]) -> Cells:
+    return speed(files, "stage2_ms", 0,
+                 "`speed.json`, image 96x96 + state, synthetic batches, each policy at its default (paper) sizes, "
+                 "2 threads on an idle machine, the optimizer step included; quest with the paper's decoder (the "
+                 "block-causal option and the CPU preset: [speed.md](docs/benchmarks/speed.md)). No offset-head row.")
+
+
+def replanning(files: list[dict]) -> Cells:
+    latency = {row["policy"]: row["latency"] for row in files[0]["rows"] if row["setting"] == "image"}
+    counts = ", ".join(f"{policy} {latency[policy]['replans']} of {latency[policy]['calls']}"
+                       for policy in ("quest", "quest_vqbet", "vqbet"))
+    return speed(files, "replan_mean_ms", 1,
+                 f"`speed.json`, as row 7: the mean of the calls that found the action queue empty and planned a "
+                 f"new chunk ({counts}).")
+
+
+def kitchen(files: list[dict]) -> Cells:
+    (data,) = files
+    meta, summary = data["meta"], data["summary"]
+    return Cells(
+        quest=f"{summary['quest']['goals']:.2f}",
+        quest_vqbet=f"{summary['quest_vqbet']['goals']:.2f}",
+        budget=f"{meta['epochs']} of 1,000 epochs, {meta['demos']} of 566 demos",
+        seeds=f"{len(meta['trained_seeds'])} × {meta['episodes']}",
+        note="`kitchen_state.json`: expected tasks completed of 4, our expert's demonstrations (the paper: 566 "
+             "human ones), the 30 joint positions split robot / objects. LeRobot's diffusion and act not run yet.")
+
+
+# The rows, in order: (label, source files, how a cell is read, the paper's number).
+ROWS = (
+    Row("[ML45 multitask, 45 tasks, state](docs/benchmarks/metaworld.md) (%)",
+        ("metaworld_ml45_large_combined.json", "metaworld_ml45_large_quest_no_decoder.json"), ml45_multitask,
+        "91.7 (QueST, Table 11)"),
+    Row("[ML45 5-shot, the authors' 5 held-out tasks](docs/benchmarks/metaworld.md) (%)",
+        ("metaworld_ml45_large_combined.json", "metaworld_ml45_large_quest_no_decoder.json",
+         "metaworld_ml45_large_quest_offset_fewshot.json"), ml45_fewshot, "71.9 (QueST, Table 9)"),
+    Row("[PushT, state](docs/benchmarks/pusht.md) (final coverage)",
+        ("pusht_medium.json", "pusht_medium_quest_offset.json", "pusht_medium_quest_offset_seed1.json"), pusht_state,
+        "0.78 (VQ-BeT, Table 2)"),
+    Row("[PushT, image](docs/benchmarks/pusht_image.md) (final coverage)", ("pusht_medium_image.json",), pusht_image,
+        "0.68 (VQ-BeT, Table 2)"),
+    Row("[MetaWorld from the camera, 5 tasks](docs/benchmarks/metaworld_camera.md) (%)",
+        ("metaworld_ml45_medium_pixels_robot_state_quest.json", "metaworld_ml45_pixels_robot_state_quest.json",
+         "metaworld_ml45_pixels_robot_state_quest_offset.json"), metaworld_camera, "86.0 (QueST, Table 11)"),
+    Row("[Quickstart](docs/benchmarks/quickstart.md) (%)", (), None),
+    Row("[Training step, stage 2, batch 64](docs/benchmarks/speed.md)", ("speed.json",), training_step),
+    Row("[Replanning `select_action`, batch 1](docs/benchmarks/speed.md)", ("speed.json",), replanning),
+    Row("[Kitchen, state](docs/benchmarks/kitchen_ant.md) (tasks of 4)", ("kitchen_state.json",), kitchen,
+        "3.66 (VQ-BeT, Table 2)"),
+)
+NO_FILE_NOTE = ("No results file yet: `scripts/quickstart.sh` prints its success rates and writes none under "
+                "benchmarks/results/; its figures are in [quickstart.md](docs/benchmarks/quickstart.md).")
+
+
+def checkout(files: list[dict]) -> str:
+    """The code versions the row's files record (`meta.code`, written since 2026-12-22; older files have none)."""
+    codes = sorted({f["meta"]["code"] for f in files if f["meta"].get("code")})
+    return ", ".join(f"`{code}`" for code in codes) or NONE
+
+
+def table(results_dir: Path) -> str:
+    """The Markdown between the markers: the table, then one footnote per row saying which run each cell is."""
+    lines = ["| | " + " | ".join(COLUMNS) + " |", "|---" * (len(COLUMNS) + 1) + "|"]
+    notes = []
+    for number, row in enumerate(ROWS, start=1):
+        files = [json.loads((results_dir / name).read_text()) for name in row.files]
+        cells = row.read(files) if row.read else Cells(note=NO_FILE_NOTE)
+        values = (cells.quest, cells.quest_offset, cells.quest_vqbet, cells.peer, row.paper, cells.budget,
+                  cells.seeds, checkout(files))
+        lines.append(f"| {row.label} [{number}] | " + " | ".join(values) + " |")
+        notes.append(f"{number}. {cells.note}")
+    return "\n".join([*lines, "", *notes, "",
+                      "Generated by `benchmarks/results_table.py` from `benchmarks/results/*.json`; \"–\": not "
+                      "measured. Paper numbers: QueST (Mete et al., 2024) Tables 9 and 11, the means of their QueST "
+                      "columns; VQ-BeT (Lee et al., 2024) Table 2, unconditional; budgets against VQ-BeT's Table 13 "
+                      "epochs and the papers' demonstration counts. Checkout: the results file's `meta.code` "
+                      "(`git describe` of the benchmark's checkout), recorded since 2026-12-22; older files have "
+                      "none."]) + "\n"
+
+
+def replaced(path: Path, text: str, generated: str) -> str:
+    """`text` with what lies between the markers replaced by `generated`; refused, naming the file, without them."""
+    start, end = text.find(START + "\n"), text.find(END)
+    if start < 0 or end < 0 or end < start:
+        raise SystemExit(f"{path}: needs the marker lines {START} and {END} (in that order) around the results table")
+    return text[:start + len(START) + 1] + generated + text[end:]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--check", action="store_true", help="write nothing; exit 1 if a committed table is stale")
+    parser.add_argument("--results-dir", type=Path, default=ROOT / "benchmarks" / "results")
+    parser.add_argument("--benchmarks-md", type=Path, default=ROOT / "BENCHMARKS.md")
+    parser.add_argument("--readme", type=Path, default=ROOT / "README.md")
+    args = parser.parse_args()
+    generated = table(args.results_dir)
+    stale = []
+    for path in (args.benchmarks_md, args.readme):
+        text = path.read_text()
+        new = replaced(path, text, generated)
+        if new == text:
+            continue
+        if args.check:
+            stale.append(path)
+        else:
+            path.write_text(new)
+            print(f"wrote the results table into {path}")
+    if stale:
+        sys.exit("results table out of date in " + ", ".join(map(str, stale))
+                 + ": run `python benchmarks/results_table.py`")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,56 @@
+"""The headline results table is generated: the committed one must be what `benchmarks/results_table.py` writes
+from the committed results files, and a changed results file must change it (no training, no network)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "benchmarks" / "results_table.py"
+
+
+def run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(SCRIPT), *args], capture_output=True, text=True)
+
+
+def test_committed_table_is_what_the_results_files_give():
+    proc = run("--check")
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_editing_a_results_file_changes_the_table(tmp_path: Path):
+    results = tmp_path / "results"
+    shutil.copytree(ROOT / "benchmarks" / "results", results, ignore=shutil.ignore_patterns("*.png", "*.md"))
+    docs = {name: tmp_path / name for name in ("BENCHMARKS.md", "README.md")}
+    for name, path in docs.items():
+        shutil.copy(ROOT / name, path)
+    paths = ["--results-dir", str(results), "--benchmarks-md", str(docs["BENCHMARKS.md"]),
+             "--readme", str(docs["README.md"])]
+    assert run("--check", *paths).returncode == 0
+
+    kitchen = results / "kitchen_state.json"
+    data = json.loads(kitchen.read_text())
+    data["summary"]["quest"]["goals"] = 3.21
+    kitchen.write_text(json.dumps(data))
+    stale = run("--check", *paths)
+    assert stale.returncode != 0 and str(docs["BENCHMARKS.md"]) in stale.stderr
+
+    before = docs["BENCHMARKS.md"].read_text()
+    assert run(*paths).returncode == 0
+    after = docs["BENCHMARKS.md"].read_text()
+    assert "| 3.21 |" in after and "| 3.21 |" not in before
+    start, end = "<!-- results-table:start -->", "<!-- results-table:end -->"
+    assert before[:before.index(start)] == after[:after.index(start)]  # outside the markers: untouched
+    assert before[before.index(end):] == after[after.index(end):]
+    assert run("--check", *paths).returncode == 0
+
+
+def test_a_missing_marker_is_refused_naming_the_file(tmp_path: Path):
+    readme = tmp_path / "README.md"
+    readme.write_text("# no table here\n")
+    proc = run("--check", "--readme", str(readme))
+    assert proc.returncode != 0 and str(readme) in proc.stderr
