@@ -67,8 +67,8 @@ VARIANTS = {
     "quest_6layers": ("quest", ("--policy.n_layers=6",)),
     # VQ-BeT's offset head given to QueST (not in the paper): a continuous correction of the decoded chunk from the
     # prior's view of the observation, whose L1 also trains the prior; quest_vqbet's few-shot success rests on its
-    # offset head adapting (no_offset_loss, BENCHMARKS.md). At quest_vqbet's weight 100 and at 10. quest_pusht.yaml
-    # has the head on, so on PushT quest_offset is the preset itself.
+    # offset head adapting (no_offset_loss, docs/benchmarks/metaworld.md). At quest_vqbet's weight 100 and at 10.
+    # quest_pusht.yaml has the head on, so on PushT quest_offset is the preset itself.
     "quest_offset": ("quest", ("--policy.offset_head=true",)),
     "quest_offset10": ("quest", ("--policy.offset_head=true", "--policy.offset_loss_weight=10")),
 }

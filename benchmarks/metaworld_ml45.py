@@ -134,9 +134,10 @@ MODES = {
     "quick": Mode(tasks=QUICK_TASKS, held_out=("door-lock-v3", "door-unlock-v3"), demos=20, tokenizer_epochs=3,
                   prior_epochs=4, batch_size=32, episodes=10, shots=5, finetune_epochs=17,
                   quest_preset="quest_cpu.yaml", diffusion_args=harness.DIFFUSION_CPU_ARGS),
-    # Sized for the 2-core machine (about 2 h with the peers split over two processes, see BENCHMARKS.md): 250
-    # demos (~16k frames, ~500 steps per epoch at batch 32), 3 + 9 epochs; few-shot on the authors' 5 held-out
-    # tasks with 3 seeds, 40 epochs (60 and 200 gave the same success on door-lock/unlock).
+    # Sized for the 2-core machine (about 2 h with the peers split over two processes, see
+    # docs/benchmarks/metaworld.md): 250 demos (~16k frames, ~500 steps per epoch at batch 32), 3 + 9 epochs;
+    # few-shot on the authors' 5 held-out tasks with 3 seeds, 40 epochs (60 and 200 gave the same success on
+    # door-lock/unlock, docs/benchmarks/archive.md).
     "medium": Mode(tasks=QUICK_TASKS, held_out=ML45_PRISE_HELD_OUT, demos=50, tokenizer_epochs=3,
                    prior_epochs=9, batch_size=32, episodes=10, shots=5, finetune_epochs=40,
                    quest_preset="quest_cpu.yaml", curve_every=3, seeds=3, finetune_curve_every=20,
@@ -198,7 +199,8 @@ FINETUNE_VARIANTS = {
     "decoder_l1_100": FinetuneVariant("quest", "decoder L1 weight 100 (the rest: 10)",
                                       ("--policy.decoder_l1_weight=100",)),
     # The decoder L1's gradient passed to the prior too (straight-through), as quest_vqbet's offset loss reaches
-    # its GPT: the one thing quest_vqbet's fine-tuning has that quest's has not (heads_only, BENCHMARKS.md).
+    # its GPT: the one thing quest_vqbet's fine-tuning has that quest's has not (heads_only,
+    # docs/benchmarks/metaworld.md).
     "decoder_l1_to_prior": FinetuneVariant("quest", "decoder L1 also trains the prior (straight-through codes)",
                                            (*QUEST_FINETUNE, "--policy.decoder_l1_to_prior=true")),
     # quest_vqbet's per-action correction, its offset head, kept as pretrained: the counterpart of quest's frozen

@@ -2,7 +2,7 @@
 ones of the same expert.
 
 From the camera, quest covers half of what it covers from the state closed loop, with the same training losses at
-the same epochs (BENCHMARKS.md, image PushT). Had it learned its training frames rather than the task, its losses on
+the same epochs (docs/benchmarks/pusht_image.md). Had it learned its training frames rather than the task, its losses on
 demonstrations it has never seen would lie far above those on its own; if they are as low, what fails is closed loop
 (errors that compound from states the demonstrations never reach), not what it predicts from a demonstration's
 frames. For checkpoints (`--epochs`; the last by default) of `benchmarks/pusht.py --settings SETTING --peers PEER

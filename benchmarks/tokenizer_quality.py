@@ -53,7 +53,7 @@ def tokenizers(mode: Mode) -> dict[str, ActionTokenizerConfig]:
                encoder_layers=encoder_layers, decoder_layers=decoder_layers)
     return {
         "fsq [8,5,5,5], 8 tokens": FSQTokenizerConfig(**fsq),
-        # QueST replanning after 8 of 32 actions then needs only the first 2 codes (see BENCHMARKS.md, speed).
+        # QueST replanning after 8 of 32 actions then needs only the first 2 codes (docs/benchmarks/speed.md).
         "fsq [8,5,5,5], 8 tokens, block-causal decoder": FSQTokenizerConfig(**fsq,
                                                                              decoder_cross_attention="block_causal"),
         "rvq 1x1024, blocks of 4, 8 tokens": ResidualVQTokenizerConfig(chunk_size=32, block_size=4,

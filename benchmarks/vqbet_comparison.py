@@ -119,7 +119,8 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
              f"{IMAGE_SIZE}x{IMAGE_SIZE} corner2 camera + hand/gripper state; {mode.steps} lerobot-train steps at "
              f"batch {mode.batch_size}, the first {mode.tokenizer_steps} on the residual VQ-VAE; default sizes of "
              f"each policy; {mode.episodes} seeded episodes per task. Update and latency times come from this "
-             "run and are only as good as the machine was idle (see BENCHMARKS.md for the dedicated speed run).", ""]
+             "run and are only as good as the machine was idle (see docs/benchmarks/speed.md for the dedicated "
+             "speed run).", ""]
 
     def row(label, fn):
         return [label, *(fn(results[p]) for p in peers)]
