@@ -4,7 +4,7 @@ type: quest
 device: cpu
 push_to_hub: false
 # Replan after a quarter of the chunk, the paper's ratio (8 of 32). Replanning after half of it (8 of 16) cost
-# 5-shot success on held-out MetaWorld tasks: 75 vs 40 %, multitask 92 vs 94 % (BENCHMARKS.md, medium run).
+# 5-shot success on held-out MetaWorld tasks (the ablation: docs/benchmarks/archive.md, MetaWorld medium 2026-12-15).
 n_action_steps: 4
 tokenizer:
   type: fsq
@@ -17,7 +17,8 @@ tokenizer:
   decoder_layers: 2
   dropout: 0.1
   # Decoded actions attend only to the codes of their own and earlier blocks (the paper: all codes): replanning
-  # after 4 of 16 actions samples 2 of the 8 codes; reconstructs and succeeds as well (BENCHMARKS.md).
+  # after 4 of 16 actions samples 2 of the 8 codes; reconstructs and succeeds as well (docs/benchmarks/archive.md,
+  # MetaWorld quick 2026-12-13).
   decoder_cross_attention: block_causal
 tokenizer_steps: 1500
 embed_dim: 128

@@ -2,8 +2,8 @@
 # quest_cpu.yaml model (chunk 16 as 8 codes, block-causal decoder, 3 x 128 GPT) and the image encoder's
 # defaults (ResNet-18 trunk from scratch, +-2 px shifts; PushT renders without lighting changes, so no colour
 # jitter). Replans every 4 of 16 steps, a quarter of the chunk as in the paper (8 of 32). With VQ-BeT's offset head
-# (not in the QueST paper): on state PushT at 35 epochs it reached a final coverage of 0.558 and 0.621 (two training
-# seeds) against 0.202 without it (BENCHMARKS.md, PushT medium).
+# (not in the QueST paper): on state PushT it more than doubles the final coverage (the quest_offset column of
+# BENCHMARKS.md's table; docs/benchmarks/pusht.md).
 # Budget in epochs, as benchmarks/pusht.py counts it: 10 tokenizer + 40 prior epochs. lerobot-train counts steps at
 # one batch size for both stages: steps = epochs x total_frames / batch_size (total_frames is in the dataset's
 # meta/info.json). The values below are for 200 demonstrations of `lerobot-quest-generate --env=pusht` (~26k
