@@ -219,13 +219,18 @@ def replanning(files: list[dict]) -> Cells:
 def kitchen(files: list[dict]) -> Cells:
     (data,) = files
     meta, summary = data["meta"], data["summary"]
+    lerobot = [peer for peer in ("diffusion", "act") if peer in summary]
+    best = max(lerobot, key=lambda peer: summary[peer]["goals"], default=None)
+    missing = [peer for peer in ("diffusion", "act") if peer not in summary]
     return Cells(
         quest=f"{summary['quest']['goals']:.2f}",
         quest_vqbet=f"{summary['quest_vqbet']['goals']:.2f}",
+        peer=f"{best} {summary[best]['goals']:.2f}" if best else NONE,
         budget=f"{meta['epochs']} of 1,000 epochs, {meta['demos']} of 566 demos",
         seeds=f"{len(meta['trained_seeds'])} × {meta['episodes']}",
         note="`kitchen_state.json`: expected tasks completed of 4, our expert's demonstrations (the paper: 566 "
-             "human ones), the 30 joint positions split robot / objects. LeRobot's diffusion and act not run yet.")
+             "human ones), the 30 joint positions split robot / objects."
+             + (f" LeRobot's {' and '.join(missing)} not run yet." if missing else ""))
 
 
 # The rows, in order: (label, source files, how a cell is read, the paper's number).
