@@ -63,9 +63,9 @@ STORAGE = {
 
 
 def record(folder: Path, mode: Mode) -> Path:
-    from libero.libero import benchmark
+    from lerobot_quest.envs.libero import record_release_file  # first: it names a missing libero extra
 
-    from lerobot_quest.envs.libero import record_release_file
+    from libero.libero import benchmark
 
     suite = benchmark.get_benchmark_dict()[SUITE]()
     for task_id in range(mode.tasks):

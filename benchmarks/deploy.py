@@ -119,9 +119,11 @@ class _Latencies(logging.Handler):
 
 def async_inference(name: str, policy: Path, seconds: float, actions_per_chunk: int, work: Path) -> dict:
     from lerobot.async_inference.configs import RobotClientConfig
-    from lerobot.async_inference.robot_client import RobotClient
 
+    from lerobot_quest.extras import require
     from lerobot_quest.robots import PushTSimConfig
+
+    robot_client = require("lerobot.async_inference.robot_client", "deploy", "LeRobot's async inference (gRPC)")
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -137,7 +139,7 @@ def async_inference(name: str, policy: Path, seconds: float, actions_per_chunk: 
             if server.poll() is not None:
                 raise RuntimeError(f"policy server exited: see {server_log}")
             time.sleep(0.2)
-        client = RobotClient(RobotClientConfig(
+        client = robot_client.RobotClient(RobotClientConfig(
             policy_type=name, pretrained_name_or_path=str(policy), actions_per_chunk=actions_per_chunk, fps=10,
             robot=PushTSimConfig(results_path=results), server_address=f"127.0.0.1:{port}", task=TASK))
         latencies = _Latencies()

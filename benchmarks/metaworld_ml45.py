@@ -63,6 +63,7 @@ import harness
 
 from lerobot_quest.envs.common import has_camera
 from lerobot_quest.envs.metaworld import METAWORLD_OBS_TYPES, MetaWorldStateEnvConfig
+from lerobot_quest.extras import pyplot
 
 SEED = 0
 EVAL_SEED = 1000
@@ -550,10 +551,7 @@ def combined_targets(mode: Mode, groups: dict[str, dict]) -> list[list[object]]:
 def plot(mode: Mode, multitask: dict[str, list[dict]], fewshot: dict[str, list[dict]], path: Path) -> None:
     """Success per task and overall, each bar the mean over its runs (seeds) with their std: `multitask` and
     `fewshot` map a column to its runs' success per task (no few-shot panel where `fewshot` is empty)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot("the benchmark's plots")
 
     panels = [("multitask", mode.tasks, multitask)] + ([("fewshot", mode.held_out, fewshot)] if fewshot else [])
     many = len(mode.tasks) > 12  # the 45 tasks: overall only, next to the held-out tasks
@@ -581,10 +579,7 @@ def plot(mode: Mode, multitask: dict[str, list[dict]], fewshot: dict[str, list[d
 def plot_curve(results: dict, path: Path) -> None:
     """Multitask success against training epochs, and few-shot success against fine-tuning epochs (mean across
     seeds, with its std), every peer on the same axes."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot("the benchmark's plots")
 
     fewshot = fewshot_columns(results)
     curves = any(len(run.get("curve", {})) > 1 for runs in fewshot.values() for run in runs)

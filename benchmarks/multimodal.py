@@ -27,6 +27,7 @@ import torch
 from lerobot_quest.data.generate import GenerateConfig, generate
 from lerobot_quest.envs.maze import MAZE_GOALS, MazeEnvConfig
 from lerobot_quest.envs.multigoal import goal_order_entropy, orders_from_flags, reach_fractions
+from lerobot_quest.extras import pyplot
 
 SEED = 0
 EVAL_SEED = 1000
@@ -115,10 +116,7 @@ def targets(demos: dict, results: dict) -> list[list[object]]:
 
 
 def plot(demos: dict, results: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot("the benchmark's plots")
 
     everything = {"demonstrations": demos, **{p: r["metrics"] for p, r in results.items()}}
     fig, (p_ax, h_ax) = plt.subplots(1, 2, figsize=(11, 4))

@@ -42,6 +42,7 @@ from pathlib import Path
 
 from lerobot_quest.data.pusht import PERTURBATION_LABELS, TRAIN_SEED_OFFSET
 from lerobot_quest.envs.common import has_camera
+from lerobot_quest.extras import pyplot
 
 import harness
 
@@ -409,10 +410,7 @@ def targets(results: dict) -> list[list[object]]:
 
 
 def plot(results: dict, path: Path, key: str = "metrics") -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot("the benchmark's plots")
 
     fig, axes = plt.subplots(1, len(results), figsize=(6 * len(results), 4.5), squeeze=False)
     for ax, (setting, peers) in zip(axes[0], results.items()):

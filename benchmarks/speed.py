@@ -39,6 +39,7 @@ from lerobot.policies.vqbet.configuration_vqbet import VQBeTConfig
 from lerobot.policies.vqbet.modeling_vqbet import VQBeTPolicy
 from torch import Tensor
 
+from lerobot_quest.extras import pyplot
 from lerobot_quest.policies.quest.configuration_quest import QuestConfig
 from lerobot_quest.policies.quest.modeling_quest import QuestPolicy
 from lerobot_quest.policies.quest_vqbet.configuration_quest_vqbet import QuestVQBeTConfig
@@ -345,10 +346,7 @@ def markdown(meta: dict[str, object], rows: list[Row]) -> str:
 
 def plot(rows: list[Row], path: Path) -> None:
     """Bar charts of training-step times and select_action latencies (log scale)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot("the benchmark's plots")
 
     fig, (train_ax, select_ax) = plt.subplots(1, 2, figsize=(13, 4.5))
     trained = [r for r in rows if r.stage2_ms is not None]

@@ -24,6 +24,7 @@ import harness
 import numpy as np
 
 from lerobot_quest.envs.multigoal import goal_order_entropy, orders_from_flags
+from lerobot_quest.extras import pyplot
 
 EVAL_SEED = 1000
 # The two-stage peers: their first `tokenizer_epochs` train the action tokenizer, the others train for all epochs.
@@ -236,10 +237,7 @@ def markdown(spec: Spec, meta: dict, budget: Budget, demos: dict, results: dict,
 
 def plot(spec: Spec, demos: dict, results: dict, summary: dict, path: Path) -> None:
     """`<path>.png`: p1..pn and the order entropy per peer; `<path>_curve.png`: goals against epochs per run."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot("the benchmark's plots")
 
     fig, (p_ax, h_ax) = plt.subplots(1, 2, figsize=(11, 4))
     everything = {"demonstrations": demos, **summary}

@@ -24,6 +24,7 @@ import harness
 from lerobot.configs.default import DatasetConfig
 
 from lerobot_quest.data.generate import GenerateConfig, generate
+from lerobot_quest.extras import pyplot
 from lerobot_quest.tokenizers.base import ActionTokenizerConfig
 from lerobot_quest.tokenizers.fsq import FSQTokenizerConfig
 from lerobot_quest.tokenizers.residual_vq import ResidualVQTokenizerConfig
@@ -80,10 +81,7 @@ def markdown(meta: dict, mode: Mode, rows: dict[str, dict]) -> str:
 
 
 def plot(rows: dict[str, dict], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot("the benchmark's plots")
 
     fig, (recon_ax, usage_ax) = plt.subplots(1, 2, figsize=(12, 4.5))
     names = [name.replace(", ", "\n", 1) for name in rows]

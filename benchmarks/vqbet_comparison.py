@@ -27,6 +27,7 @@ import torch
 
 from lerobot_quest.data.generate import GenerateConfig, generate
 from lerobot_quest.envs.metaworld import MetaWorldStateEnvConfig
+from lerobot_quest.extras import pyplot
 
 SEED = 0
 EVAL_SEED = 1000
@@ -140,10 +141,7 @@ def markdown(meta: dict, mode: Mode, results: dict) -> str:
 
 
 def plot(results: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot("the benchmark's plots")
 
     fig, axes = plt.subplots(1, 3, figsize=(13, 4))
     peers = list(results)

@@ -12,9 +12,12 @@ LeRobot's transport unpickles whatever a client sends: serve only on localhost o
 
 from __future__ import annotations
 
-from lerobot.async_inference import constants
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.utils.import_utils import register_third_party_plugins
+
+from lerobot_quest.extras import exits_on_missing_extra, require
+
+ASYNC = "LeRobot's async inference (gRPC)"
 
 
 def plugin_policy_types() -> list[str]:
@@ -28,16 +31,15 @@ def admit_plugin_policies() -> list[str]:
     import lerobot_quest  # noqa: F401  (registers ours even when the package is not installed as a distribution)
 
     register_third_party_plugins()
-    supported = constants.SUPPORTED_POLICIES
+    supported = require("lerobot.async_inference.constants", "deploy", ASYNC).SUPPORTED_POLICIES
     supported.extend(t for t in plugin_policy_types() if t not in supported)
     return supported
 
 
+@exits_on_missing_extra("lerobot-quest-policy-server")
 def main() -> None:
     admit_plugin_policies()
-    from lerobot.async_inference.policy_server import serve
-
-    serve()
+    require("lerobot.async_inference.policy_server", "deploy", ASYNC).serve()
 
 
 if __name__ == "__main__":

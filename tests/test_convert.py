@@ -187,12 +187,13 @@ def test_each_format_needs_only_its_own_extras():
     import sys
 
     code = ("import sys; sys.modules['gymnasium_robotics'] = None\n"
-            "from lerobot_quest.data.convert import load_format\n"
+            "from lerobot_quest.data.convert import load_format, main\n"
             "assert load_format('libero')[0].__name__ == 'LiberoConvertConfig'\n"
-            "load_format('vqbet-kitchen')\n")
+            "main(['vqbet-kitchen', '--help'])\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0 and "Traceback" not in proc.stderr
-    assert "vqbet-kitchen needs the 'gymnasium_robotics' package" in proc.stderr and '".[convert,kitchen]"' in proc.stderr
+    assert ("vqbet-kitchen needs the convert,kitchen extras (no module named 'gymnasium_robotics'): "
+            "pip install 'lerobot_policy_quest[convert,kitchen]'") in proc.stderr
 
 
 @pytest.fixture(scope="module")

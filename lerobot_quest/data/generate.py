@@ -33,6 +33,7 @@ from lerobot_quest.envs.kitchen import (KITCHEN_DEFAULT_IMAGE_SIZE, KITCHEN_FPS,
 from lerobot_quest.envs.maze import MAZE_FPS, maze_features
 from lerobot_quest.envs.metaworld import METAWORLD_OBS_TYPES, metaworld_features
 from lerobot_quest.envs.pusht import PUSHT_FPS, PUSHT_OBS_TYPES, pusht_features
+from lerobot_quest.extras import exits_on_missing_extra
 
 # The simulators with an expert, and the observation types each records.
 ENVS = {"metaworld": METAWORLD_OBS_TYPES, "maze": OBS_TYPES, "pusht": PUSHT_OBS_TYPES, "kitchen": KITCHEN_OBS_TYPES,
@@ -183,6 +184,7 @@ def generate(cfg: GenerateConfig, report: ExpertReport | None = None):
     return dataset
 
 
+@exits_on_missing_extra("lerobot-quest-generate")
 def main() -> None:
     init_logging()
     cfg = draccus.parse(GenerateConfig)

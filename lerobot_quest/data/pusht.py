@@ -19,6 +19,7 @@ import logging
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
+from types import ModuleType
 
 import numpy as np
 from tqdm import tqdm
@@ -26,6 +27,7 @@ from tqdm import tqdm
 from lerobot_quest.data.expert import TRAIN_SEED_OFFSET, Attempt, ExpertReport, reward_frame
 from lerobot_quest.data.writer import Frame
 from lerobot_quest.envs.pusht import PUSHT_TASK, make_pusht_env
+from lerobot_quest.extras import require
 
 GOAL_POSE = np.array([256.0, 256.0, np.pi / 4])  # gym-pusht's fixed goal (x, y, angle)
 AGENT_RADIUS = 15.0
@@ -85,6 +87,13 @@ def _edges(polygon: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
     return list(zip(polygon, np.roll(polygon, -1, axis=0)))
 
 
+def pusht_physics() -> tuple[ModuleType, type]:
+    """(pymunk, gym-pusht's PushTEnv), both of the pusht extra: the T's shapes and the env's walls are built by
+    PushTEnv's own helpers in a pymunk space of ours."""
+    pymunk = require("pymunk", "pusht", "PushT (gym-pusht)")
+    return pymunk, require("gym_pusht.envs.pusht", "pusht", "PushT (gym-pusht)").PushTEnv
+
+
 @dataclass(frozen=True)
 class Tee:
     """The T's geometry in its body frame, read from gym-pusht's own shapes."""
@@ -97,9 +106,7 @@ class Tee:
 
     @classmethod
     def from_gym_pusht(cls) -> Tee:
-        import pymunk
-        from gym_pusht.envs.pusht import PushTEnv
-
+        pymunk, PushTEnv = pusht_physics()
         _, shapes = PushTEnv.add_tee(pymunk.Space(), (0, 0), 0)
         bar, stem = ([tuple(v) for v in shape.get_vertices()] for shape in shapes)
         keypoints = PushTEnv.get_keypoints(shapes)
@@ -139,9 +146,7 @@ class PushSimulator:
     (the env's own space cannot be copied)."""
 
     def __init__(self, env):
-        import pymunk
-        from gym_pusht.envs.pusht import PushTEnv
-
+        pymunk, PushTEnv = pusht_physics()
         space = pymunk.Space()
         space.gravity = (0, 0)
         space.damping = env.space.damping

@@ -4,7 +4,6 @@ dataset features of the observations, vector envs, and the optional gymnasium-ro
 from __future__ import annotations
 
 from collections.abc import Callable
-from types import ModuleType
 
 import gymnasium as gym
 import numpy as np
@@ -76,16 +75,6 @@ def make_vector_env(factory: Callable[[], gym.Env], n_envs: int, use_async_envs:
     """`n_envs` copies of an env, as LeRobot's own EnvConfig.create_envs builds them (same-step autoreset)."""
     vector_cls = gym.vector.AsyncVectorEnv if use_async_envs and n_envs > 1 else gym.vector.SyncVectorEnv
     return vector_cls([factory for _ in range(n_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
-
-
-def import_gymnasium_robotics(env_type: str) -> ModuleType:
-    """gymnasium-robotics (an optional extra), imported when an env that needs it is built."""
-    try:
-        import gymnasium_robotics
-    except ImportError as err:
-        raise ImportError(f"env.type={env_type} needs gymnasium-robotics: "
-                          "pip install 'lerobot_policy_quest[kitchen]'") from err
-    return gymnasium_robotics
 
 
 def success_per_task(info: dict, task_names: list[str]) -> dict[str, float]:

@@ -33,8 +33,9 @@ from lerobot.envs.configs import EnvConfig
 
 from lerobot_quest.envs.arena import fast_render_settings
 from lerobot_quest.envs.common import (FEATURES_MAP, OBS_TYPES, check_obs_type, clipped_action, env_policy_features,
-                                       image_feature, import_gymnasium_robotics, make_vector_env)
+                                       image_feature, make_vector_env)
 from lerobot_quest.envs.multigoal import GoalProgress
+from lerobot_quest.extras import require
 
 KITCHEN_FPS = 12
 KITCHEN_ROBOT_NAMES = [f"panda0_joint{i}" for i in range(1, 8)] + ["r_gripper_finger_joint", "l_gripper_finger_joint"]
@@ -95,7 +96,7 @@ class KitchenStateEnv(gym.Env):
         self.obs_type = obs_type
         self.task_description = kitchen_task_description(self.tasks)
         self._max_episode_steps = episode_length
-        import_gymnasium_robotics("kitchen")
+        require("gymnasium_robotics", "kitchen", "Franka Kitchen (gymnasium-robotics)")
         from gymnasium_robotics.envs.franka_kitchen.kitchen_env import KitchenEnv
 
         self._env = KitchenEnv(tasks_to_complete=list(self.tasks), render_mode="rgb_array", width=image_size,
@@ -162,7 +163,7 @@ def task_distances(states: np.ndarray, tasks: Sequence[str] = KITCHEN_TASKS) -> 
     completion threshold (< 1: complete), by FrankaKitchen-v1's own criterion (`OBS_ELEMENT_INDICES` of the
     state, `OBS_ELEMENT_GOALS`, `BONUS_THRESH`). Observed states carry the env's observation noise (at most
     5e-5 on the objects), so a distance within that of 1 may judge otherwise than the env did."""
-    import_gymnasium_robotics("kitchen")
+    require("gymnasium_robotics", "kitchen", "Franka Kitchen (gymnasium-robotics)")
     from gymnasium_robotics.envs.franka_kitchen.kitchen_env import BONUS_THRESH, OBS_ELEMENT_GOALS, OBS_ELEMENT_INDICES
 
     states = np.asarray(states, dtype=np.float64)

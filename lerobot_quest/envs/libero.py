@@ -13,12 +13,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 from lerobot_quest.envs.libero_setup import ensure_libero_config
+from lerobot_quest.extras import require
 
+h5py = require("h5py", "libero", "LIBERO")
 ensure_libero_config()  # before hf-libero's first import, which otherwise asks on stdin
+require("libero.libero", "libero", "LIBERO (hf-libero)")
 import robosuite.macros as macros  # noqa: E402
 import robosuite.utils.transform_utils as transforms  # noqa: E402
 from lerobot.envs.libero import LiberoEnv  # noqa: E402

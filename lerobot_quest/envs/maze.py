@@ -28,7 +28,8 @@ from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from lerobot.envs.configs import EnvConfig
 
 from lerobot_quest.envs.arena import GOAL_COLOURS, add_goal_markers, add_walls, fast_render_settings
-from lerobot_quest.envs.common import check_obs_type, clipped_action, import_gymnasium_robotics
+from lerobot_quest.envs.common import check_obs_type, clipped_action
+from lerobot_quest.extras import require
 from lerobot_quest.envs.multigoal import (GoalProgress, MultiGoalEnvConfig, goal_dataset_features, goal_observation_space,
                                           points_within)
 
@@ -57,7 +58,8 @@ class _PointMass(MujocoEnv):
     metadata = {"render_modes": ["rgb_array"], "render_fps": MAZE_FPS}
 
     def __init__(self, image_size: int):
-        point_xml = Path(import_gymnasium_robotics("maze").__file__).parent / "envs" / "assets" / "point" / "point.xml"
+        robotics = Path(require("gymnasium_robotics", "kitchen", "the point-mass maze (gymnasium-robotics)").__file__)
+        point_xml = robotics.parent / "envs" / "assets" / "point" / "point.xml"
         super().__init__(str(point_xml), MAZE_FRAME_SKIP, observation_space=None, render_mode="rgb_array",
                          width=image_size, height=image_size, camera_name="top")
 

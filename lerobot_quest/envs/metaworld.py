@@ -20,6 +20,7 @@ from lerobot.envs.configs import EnvConfig
 
 from lerobot_quest.envs.common import (FEATURES_MAP, OBS_TYPES, check_obs_type, clipped_action, env_policy_features,
                                        has_camera, image_feature, make_vector_env)
+from lerobot_quest.extras import require
 
 STATE_DIM, AGENT_POS_DIM, ACTION_DIM = 39, 4, 4
 # The QueST authors' observation (quest/utils/metaworld_utils.py, MetaWorldWrapper.make_obs, and
@@ -84,7 +85,7 @@ class MetaWorldStateEnv(gym.Env):
                  camera_name: str = "corner2"):
         super().__init__()
         agent_pos_dim, env_state_dim = state_dims(obs_type)
-        from metaworld.env_dict import ALL_V3_ENVIRONMENTS
+        ALL_V3_ENVIRONMENTS = require("metaworld.env_dict", "metaworld", "MetaWorld").ALL_V3_ENVIRONMENTS  # noqa: N806
 
         if task not in ALL_V3_ENVIRONMENTS:
             raise ValueError(f"env.task: unknown MetaWorld task {task!r} (e.g. {sorted(ALL_V3_ENVIRONMENTS)[:3]})")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import gymnasium as gym
 
 from lerobot_quest.envs.common import REWARD_FEATURES, check_obs_type, image_feature
+from lerobot_quest.extras import require
 
 PUSHT_FPS = 10
 # LeRobot's pusht observation pairs: a 96x96 camera + the agent's position, or the T's 16-d keypoints + it.
@@ -37,8 +38,9 @@ def pusht_features(obs_type: str, image_shape: tuple[int, ...] = (96, 96, 3), re
 
 def make_pusht_env(obs_type: str, episode_length: int = 300) -> gym.Env:
     """One gym-pusht env built exactly as LeRobot's `--env.type=pusht` builds each of its vector envs."""
-    import gym_pusht  # noqa: F401  (registers gym_pusht/PushT-v0)
     from lerobot.envs.configs import PushtEnv
+
+    require("gym_pusht", "pusht", "PushT (gym-pusht)")  # registers gym_pusht/PushT-v0
 
     config = PushtEnv(obs_type=check_obs_type(obs_type, PUSHT_OBS_TYPES, "--obs_type"), episode_length=episode_length)
     return gym.make(config.gym_id, disable_env_checker=config.disable_env_checker, **config.gym_kwargs)

@@ -10,16 +10,15 @@ import logging
 import torch
 from torch import Tensor, nn
 
+from lerobot_quest.extras import require
+
 
 def embed_texts(model_name_or_path: str, texts: list[str]) -> Tensor:
     """Frozen sentence features (N, D) from a Hugging Face text model: CLIP's text projection when the model
     has one (the QueST paper's choice), otherwise the attention-masked mean of the last hidden states."""
-    try:
-        from transformers import AutoModel, AutoTokenizer
-    except ImportError as err:
-        raise ImportError("policy.task_encoder=text needs transformers: pip install 'lerobot_policy_quest[text]'") from err
-    tokenizer = AutoTokenizer.from_pretrained(model_name_or_path)
-    model = AutoModel.from_pretrained(model_name_or_path).eval()
+    transformers = require("transformers", "text", "--policy.task_encoder=text")
+    tokenizer = transformers.AutoTokenizer.from_pretrained(model_name_or_path)
+    model = transformers.AutoModel.from_pretrained(model_name_or_path).eval()
     inputs = tokenizer(texts, padding=True, truncation=True, return_tensors="pt")
     with torch.no_grad():
         if hasattr(model, "get_text_features"):

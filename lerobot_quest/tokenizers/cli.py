@@ -14,12 +14,14 @@ import draccus
 from lerobot.utils.utils import init_logging
 
 import lerobot_quest  # noqa: F401  (registers tokenizer types for --tokenizer.type)
+from lerobot_quest.extras import exits_on_missing_extra
 from lerobot_quest.tokenizers.inspection import PlotTokenizerConfig, plot_tokenizer
 from lerobot_quest.tokenizers.training import PushError, TrainTokenizerConfig, train_tokenizer
 
 COMMANDS = {"train": (TrainTokenizerConfig, train_tokenizer), "plot": (PlotTokenizerConfig, plot_tokenizer)}
 
 
+@exits_on_missing_extra("lerobot-quest-tokenizer")
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     usage = f"usage: lerobot-quest-tokenizer {{{','.join(COMMANDS)}}} --flag=value ...  (<command> --help: its flags)"

@@ -13,6 +13,7 @@ from lerobot.configs.default import DatasetConfig
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_quest.data.action_chunks import ActionChunks
+from lerobot_quest.extras import pyplot, require
 from lerobot_quest.tokenizers.base import ActionTokenizer
 
 
@@ -27,17 +28,6 @@ class PlotTokenizerConfig:
     # Chunks (evenly spaced over the dataset) whose tokens enter the t-SNE.
     max_tsne_chunks: int = 300
     seed: int = 0
-
-
-def _pyplot():
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError as err:
-        raise ImportError("plots need matplotlib: pip install 'lerobot_policy_quest[viz]'") from err
-    return plt
 
 
 def action_names(dataset: LeRobotDataset) -> list[str]:
@@ -67,8 +57,8 @@ def plot_tokenizer(cfg: PlotTokenizerConfig) -> list[Path]:
 @torch.no_grad()
 def tokenizer_figures(cfg: PlotTokenizerConfig) -> dict:
     """The figures `plot_tokenizer` writes, by file name (without .png): codebook_usage, reconstructions, tsne."""
-    plt = _pyplot()
-    from sklearn.manifold import TSNE
+    plt = pyplot("lerobot-quest-tokenizer plot")
+    TSNE = require("sklearn.manifold", "viz", "lerobot-quest-tokenizer plot").TSNE  # noqa: N806
 
     tokenizer = ActionTokenizer.from_pretrained(cfg.tokenizer_path)
     dataset = LeRobotDataset(cfg.dataset.repo_id, root=cfg.dataset.root, episodes=cfg.dataset.episodes,
@@ -132,5 +122,5 @@ def tokenizer_figures(cfg: PlotTokenizerConfig) -> dict:
 def _save(fig, path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    _pyplot().close(fig)
+    pyplot("lerobot-quest-tokenizer plot").close(fig)
     return path

@@ -23,6 +23,7 @@ import draccus
 from lerobot.utils.utils import init_logging
 
 from lerobot_quest.data.convert.inputs import ConvertInputError
+from lerobot_quest.extras import MissingExtra, exits_on_missing_extra
 
 # format -> (module, config class, converter, the extras it needs). A format's module is imported only when it
 # is chosen, so each format needs only its own extras.
@@ -41,12 +42,11 @@ def load_format(name: str):
     try:
         module = importlib.import_module(f"{__name__}.{module_name}")
     except ModuleNotFoundError as error:
-        package = (error.name or "?").split(".")[0]
-        raise SystemExit(f"lerobot-quest-convert {name} needs the {package!r} package: "
-                         f"pip install -e \".[{extras}]\"") from error
+        raise MissingExtra(f"lerobot-quest-convert {name}", extras, error) from error
     return getattr(module, config_name), getattr(module, convert_name)
 
 
+@exits_on_missing_extra("lerobot-quest-convert")
 def main(argv: list[str] | None = None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     usage = (f"usage: lerobot-quest-convert {{{','.join(FORMATS)}}} --input=... --root=... --repo_id=...  "

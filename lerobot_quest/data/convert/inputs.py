@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from lerobot_quest.extras import require
 
 
 class ConvertInputError(ValueError):
@@ -30,14 +31,6 @@ class ConvertConfig:
     # frames it asks for. false: PNG inside the parquet rows, which LeRobot decodes for every step of an action
     # chunk (BENCHMARKS.md, data loading).
     video: bool = True
-
-
-def optional_import(module: str, extra: str):
-    """Import a reader that only some formats need, saying which extra installs it."""
-    try:
-        return importlib.import_module(module)
-    except ImportError as error:
-        raise ImportError(f"this format needs {module!r}: pip install 'lerobot_policy_quest[{extra}]'") from error
 
 
 def require_file(path: Path, what: str) -> Path:
@@ -121,7 +114,7 @@ def mask_lengths(mask: np.ndarray, key: str, source: Path) -> np.ndarray:
 def open_hdf5(path: Path, what: str) -> Iterator:
     """Open an HDF5 file read-only for a `with` block; a truncated or non-HDF5 file, and a damaged one whose
     groups cannot be listed or read inside the block (h5py's OSError/RuntimeError), are reported with the file."""
-    h5py = optional_import("h5py", "convert")
+    h5py = require("h5py", "convert", "reading HDF5 files")
     require_file(path, what)
     try:
         handle = h5py.File(path, "r")
@@ -137,7 +130,7 @@ def open_hdf5(path: Path, what: str) -> Iterator:
 
 def hdf5_item(group, key: str, source: Path, kind: str = "dataset"):
     """`group[key]`, which must exist and be a dataset (or a group); errors give the full HDF5 path."""
-    h5py = optional_import("h5py", "convert")
+    h5py = require("h5py", "convert", "reading HDF5 files")
     name = f"{group.name.rstrip('/')}/{key}".lstrip("/")
     if key not in group:
         raise ConvertInputError(f"{source}: missing {kind} {name!r}")

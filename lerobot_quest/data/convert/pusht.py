@@ -19,11 +19,12 @@ import numpy as np
 from tqdm import tqdm
 
 from lerobot_quest.data.convert.inputs import (ConvertConfig, ConvertInputError, check_finite, check_length,
-                                               check_shape, optional_import, read_array)
+                                               check_shape, read_array)
 from lerobot_quest.data.pusht import Tee
 from lerobot_quest.data.writer import Frame, episode_frames, write_dataset
 from lerobot_quest.envs.common import check_obs_type
 from lerobot_quest.envs.pusht import PUSHT_FPS, PUSHT_OBS_TYPES, PUSHT_TASK, pusht_features
+from lerobot_quest.extras import require
 
 
 @dataclass
@@ -38,12 +39,11 @@ class PushTConvertConfig(ConvertConfig):
 
 def tee_keypoints(block_pose: np.ndarray) -> np.ndarray:
     """(N, 3) block poses [x, y, angle] -> (N, 16) keypoints exactly as gym-pusht's `get_keypoints` returns them."""
-    optional_import("gym_pusht.envs.pusht", "pusht")  # names the extra to install when gym-pusht is missing
     return Tee.from_gym_pusht().keypoints_at(block_pose)
 
 
 def _open_store(path: Path):
-    zarr = optional_import("zarr", "convert")
+    zarr = require("zarr", "convert", "lerobot-quest-convert pusht-zarr")
     if not path.is_dir():
         raise ConvertInputError(f"PushT zarr store not found (expected a folder): {path}")
     try:
