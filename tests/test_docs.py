@@ -472,6 +472,7 @@ torchrun --nproc_per_node 2 $(which lerobot-train) --policy="include configs/pol
   --dataset.repo_id=<user/dataset> ...
 lerobot-eval --policy.path=outputs/quest/checkpoints/last/pretrained_model --policy.n_action_steps=4 \\
   --env.type=pusht --eval.n_episodes=10 2>&1 | tee eval.log && lerobot-quest-generate --env=maze --root=data/maze
+lerobot-eval --policy.path=lerobot/diffusion_pusht --policy.num_inference_steps=10 --env.type=pusht
 $ lerobot-quest-tokenizer train --dataset.repo_id=local/mw --tokenizer.type=rvq --tokenizer.codebook_size=8 > log.txt
 ```
 """
@@ -481,7 +482,7 @@ def test_good_commands_pass(check, tmp_path):
     commands = snippet_commands(GOOD, tmp_path)
     assert [(c.program, c.source[0][0]) for c in commands] == [
         ("lerobot-train", 2), ("lerobot-train", 4), ("lerobot-eval", 6), ("lerobot-quest-generate", 6),
-        ("lerobot-quest-tokenizer", 8)]
+        ("lerobot-eval", 8), ("lerobot-quest-tokenizer", 9)]
     assert [p for c in commands for p in check(c)] == []
 
 
