@@ -1,12 +1,13 @@
 """A missing optional extra is named, with its install command, in one sentence: our CLIs print it and exit 1
 (no traceback); the other places an extra is imported raise MissingExtra with the same sentence.
 
-Each case runs in a fresh interpreter where the optional module is blocked (`sys.modules[name] = None`, which
-makes its import fail as if it were not installed); nothing else is mocked.
+The cases run in a fresh interpreter where the optional module is blocked (`sys.modules[name] = None`, which
+makes its import fail as if it were not installed, even once imported); nothing else is mocked.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -67,14 +68,43 @@ def run_blocked(modules: set[str], code: str) -> subprocess.CompletedProcess:
                           env={**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"})
 
 
-@pytest.mark.parametrize(("module", "extra", "what", "reason", "entry", "argv"), CLI_CASES,
+@pytest.fixture(scope="module")
+def cli_runs(tmp_path_factory) -> tuple[list[object], Path]:
+    """How each CLI_CASES `main` ended (SystemExit's code: a string is printed as it is, without a traceback, with
+    exit status 1), all run in one interpreter (LeRobot is imported once), each case's module blocked only while
+    it runs; and the folder whose `<case index>/` each case wrote into."""
+    root = tmp_path_factory.mktemp("extras")
+    cases = [(module, entry, [arg.format(tmp=root / str(i)) for arg in argv])
+             for i, (module, *_, entry, argv) in enumerate(CLI_CASES)]
+    code = f"""import importlib, json
+ends = []
+for module, entry, argv in {cases!r}:
+    saved, sys.modules[module], sys.argv = sys.modules.get(module), None, argv
+    try:
+        importlib.import_module(entry).main()
+        ends.append("returned")
+    except SystemExit as error:
+        ends.append(error.code)
+    except BaseException as error:
+        ends.append("raised " + repr(error))
+    if saved is None:
+        del sys.modules[module]
+    else:
+        sys.modules[module] = saved
+print(json.dumps(ends))
+"""
+    proc = run_blocked(set(), code)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1]), root
+
+
+@pytest.mark.parametrize("index", range(len(CLI_CASES)),
                          ids=[" ".join(case[5][:2]) + f" without {case[0]}" for case in CLI_CASES])
-def test_a_cli_names_the_missing_extra_in_one_sentence(tmp_path, module, extra, what, reason, entry, argv):
-    argv = [arg.format(tmp=tmp_path) for arg in argv]
-    proc = run_blocked({module}, f"sys.argv = {argv!r}\nfrom {entry} import main\nmain()\n")
-    assert proc.returncode == 1 and "Traceback" not in proc.stderr, proc.stderr[-3000:]
-    assert proc.stderr.strip().splitlines()[-1] == f"{argv[0]}: {sentence(what, extra, reason)}", proc.stderr[-3000:]
-    assert not (tmp_path / "out").exists()  # nothing was written
+def test_a_cli_names_the_missing_extra_in_one_sentence(cli_runs, index):
+    ends, root = cli_runs
+    _, extra, what, reason, _, argv = CLI_CASES[index]
+    assert ends[index] == f"{argv[0]}: {sentence(what, extra, reason)}"
+    assert not (root / str(index) / "out").exists()  # nothing was written
 
 
 @pytest.fixture(scope="module")
