@@ -35,11 +35,17 @@ TRAIN_SEED_OFFSET = 1_000_000
 # How many attempts a recording may spend per episode it keeps before it gives up on the rest.
 MAX_ATTEMPTS_PER_EPISODE = 3
 
+def reward_columns(reward: float, success: bool) -> dict[str, np.ndarray]:
+    """The env's answer to a recorded step (its reward, and whether it ended the episode successfully), as
+    lerobot/pusht stores it: `REWARD_FEATURES`."""
+    return {"next.reward": np.array([reward], np.float32), "next.done": np.array([success]),
+            "next.success": np.array([success])}
+
+
 def reward_frame(obs: dict[str, np.ndarray], action: np.ndarray, reward: float, success: bool, task: str) -> Frame:
     """A dataset frame: the env's observation (`env_frame`'s features), the action taken from it, and the env's
-    answer to it (the reward, and whether it ended the episode successfully), as lerobot/pusht stores them."""
-    return {**env_frame(obs, np.asarray(action, np.float32), task), "next.reward": np.array([reward], np.float32),
-            "next.done": np.array([success]), "next.success": np.array([success])}
+    answer to it (`reward_columns`)."""
+    return {**env_frame(obs, np.asarray(action, np.float32), task), **reward_columns(reward, success)}
 
 
 @dataclass
@@ -79,11 +85,19 @@ class ExpertReport:
             if reset_seed is not None:
                 self.kept_seeds.append(reset_seed)
 
+    def merge(self, other: ExpertReport) -> None:
+        """Add the attempts of another recording (another task's) to this report."""
+        self.attempts += other.attempts
+        self.successes += other.successes
+        self.score_sum += other.score_sum
+        self.orders += other.orders
+        self.kept_seeds += other.kept_seeds
+
     def __str__(self) -> str:
         text = (f"expert: {self.successes}/{self.attempts} episodes successful "
                 f"({100 * self.successes / max(1, self.attempts):.1f} %), mean {self.score} "
                 f"{self.score_sum / max(1, self.attempts):.3f}")
-        if self.orders:
+        if any(self.orders):  # the multi-goal experts' (a LIBERO episode has no order)
             text += (f"; the {len(self.orders)} kept show {len({tuple(o) for o in self.orders})} distinct orders, "
                      f"order entropy {goal_order_entropy(self.orders):.2f} bits")
         return text
