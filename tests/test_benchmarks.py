@@ -127,6 +127,16 @@ def test_kitchen_benchmark_smoke(tmp_path):
     assert list(data["results"]["act"]["0"]["curve"]) == ["1.0", "2.0"]
     report = (tmp_path / "kitchen_state.md").read_text()
     assert "## Targets" in report and (tmp_path / "kitchen_state_curve.png").is_file()
+    # The drift diagnosis on the trained quest: open-loop error on a demonstration, a short closed-loop rollout.
+    checkpoint = tmp_path / "work" / "kitchen_state_quick" / "quest_seed0" / "checkpoints" / "last" / "pretrained_model"
+    subprocess.run([sys.executable, str(BENCHMARKS / "kitchen_drift.py"), "--checkpoint", str(checkpoint),
+                    "--dataset", str(tmp_path / "work" / "kitchen_state_2demos"), "--episodes", "1", "--rollouts", "1",
+                    "--rollout-length", "10", "--out", str(tmp_path / "drift.json")],
+                   check=True, capture_output=True, timeout=600)
+    drift = json.loads((tmp_path / "drift.json").read_text())
+    assert 0 < drift["frames"] <= demos["steps"]["max"]  # one demonstration's frames
+    assert 0 < drift["open_loop_mae"] < 2 and drift["held_out_distance"]["mean"] > 0  # actions lie in [-1, 1]
+    assert list(drift["rollout_distance"]) == ["9"]
     evaluations = sorted((tmp_path / "work").rglob("kitchen_state_eval_*.json"))
     stamps = [p.stat().st_mtime_ns for p in evaluations]
     subprocess.run([sys.executable, str(BENCHMARKS / "kitchen.py"), *args, "--results-dir", str(tmp_path)],
