@@ -594,7 +594,31 @@ def test_generate_refuses_an_unknown_kitchen_task_naming_the_flag_and_the_choice
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("env", ["kitchen", "ant_multimodal"])
+@pytest.mark.parametrize("flags, sentence", [
+    (["--suite=libero_10"], "--suite must be one of ('libero_spatial', 'libero_object') (the pick-and-place suites "
+                            "the expert scripts), got 'libero_10'"),
+    (["--suite=libero_object", "--task_ids=[3,10]"], "--task_ids must be distinct task ids of libero_object (0..9), "
+                                                     "got [3, 10]"),
+    (["--tasks=[put-it-there]"], "--tasks is not a libero setting: name the suite's tasks by --task_ids"),
+])
+def test_generate_refuses_a_libero_suite_or_task_the_expert_has_not(flags, sentence, tmp_path, monkeypatch):
+    pytest.importorskip("lerobot_quest.envs.libero", exc_type=ImportError)
+    monkeypatch.setattr(sys, "argv", ["lerobot-quest-generate", "--env=libero", *flags, f"--root={tmp_path / 'data'}"])
+    with pytest.raises(SystemExit, match=re.escape(f"lerobot-quest-generate: {sentence}")):
+        generate_main()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_generate_refuses_libero_flags_for_another_env(tmp_path, monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["lerobot-quest-generate", "--env=maze", "--task_ids=[0]",
+                                      f"--root={tmp_path / 'data'}"])
+    with pytest.raises(SystemExit, match=re.escape("lerobot-quest-generate: --suite and --task_ids are libero's "
+                                                   "(--env=maze has no LIBERO suite)")):
+        generate_main()
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("env", ["kitchen", "ant_multimodal", "libero"])
 def test_generate_keeps_an_existing_root_and_plays_no_attempt(env, tmp_path, monkeypatch):
     """Refused before the expert plays anything or an attempts folder appears beside the dataset."""
     root = small_dataset(tmp_path / "data")

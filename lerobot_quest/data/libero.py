@@ -36,8 +36,10 @@ import logging
 import time
 from dataclasses import dataclass, field
 
+import gymnasium as gym
 import numpy as np
 
+from lerobot_quest.data.convert.libero import CAMERAS
 from lerobot_quest.data.expert import Attempt, reward_columns
 from lerobot_quest.data.kitchen import axis_rotation, rotation_error
 from lerobot_quest.data.writer import Frame
@@ -52,7 +54,6 @@ from libero.libero.envs.env_wrapper import ControlEnv  # noqa: E402
 
 # The suites whose tasks are one On/In goal on a bowl or a box-like object, which the grasp search covers.
 EXPERT_SUITES = ("libero_spatial", "libero_object")
-LIBERO_CAMERAS = {"image": "observation.images.image", "image2": "observation.images.image2"}
 ARM_NOISE = 0.05  # default std of the Gaussian noise on the 6 arm action dims (diversity; 20/20 with it)
 GRASP_JITTER = 1.0  # 0..1: random choice among near-best grasps, jitter of the grasp point and heights
 
@@ -500,7 +501,8 @@ def _fresh_scene(env: lerobot_libero.LiberoEnv) -> None:
 
 @dataclass
 class PlannedEpisode:
-    """A headless episode: its actions, whether and when the env reported success, and what it cost."""
+    """A headless episode: its actions (up to the step the env ended it), whether the env reported success, its
+    CPU seconds and the script's phase log."""
 
     reset_seed: int
     actions: list[np.ndarray] = field(default_factory=list)
@@ -527,7 +529,7 @@ class LiberoExpert:
                                               episode_length=episode_length, obs_type="pixels_agent_pos",
                                               observation_height=1, observation_width=1, init_states=False)
         self.task = self.planning_env.task_description
-        self.camera_env = None
+        self.camera_env: gym.vector.SyncVectorEnv | None = None
         self.processor = self.env_config.get_env_processors()[0]
 
     def plan(self, reset_seed: int) -> PlannedEpisode:
@@ -574,7 +576,7 @@ class LiberoExpert:
         LeRobot's processor), the 8-d state."""
         processed = self.processor(preprocess_observation(obs))
         frame = {"observation.state": processed["observation.state"][0].numpy().astype(np.float32)}
-        for feature in LIBERO_CAMERAS.values():
+        for feature in CAMERAS.values():
             image = processed[feature][0].permute(1, 2, 0).numpy()
             frame[feature] = (image * 255).round().astype(np.uint8)
         return frame
