@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import functools
 import logging
-import shutil
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -217,7 +216,8 @@ def generate(cfg: GenerateConfig, report: ExpertReport | None = None):
     if stores and not cfg.keep_attempts:
         for store in stores:
             store.remove()
-        shutil.rmtree(attempts_folder(cfg.root), ignore_errors=True)  # libero's: the per-task stores' folder
+        if cfg.env == "libero":
+            attempts_folder(cfg.root).rmdir()  # the per-task stores' folder, empty now
     if report.attempts:
         print(report)
     logging.info("wrote %d episodes (%d frames) to %s", dataset.num_episodes, dataset.num_frames, cfg.root)

@@ -9,7 +9,7 @@ free of anything overhanging] -> lift (the first 3 cm slowly) -> carry at a clea
 A lift that leaves the object behind or an object slipping in the hand sends the hand up to plan another grasp.
 
 Two passes per attempt: the episode is planned and played on a headless copy of LeRobot's env (the same
-`LiberoEnv` class, its robosuite env built without renderer or cameras: 6-7x cheaper on a CPU), and only a
+`LiberoEnv` class, its robosuite env built without renderer or cameras: 7-9x cheaper on a CPU), and only a
 success is replayed, action for action, in the vector env `lerobot-eval` builds, cameras on, where every frame is
 what lerobot-eval hands a policy (`preprocess_observation` + `LiberoProcessorStep`). Rendering does not touch the
 simulation, so the replay reaches the same MuJoCo states bit for bit; an attempt counts as a success only if the
