@@ -29,6 +29,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import torch
+import yaml
 
 # die_with_parent: in a benchmark's pool workers and its lerobot-train children (preexec_fn), so that killing a
 # benchmark leaves nothing behind holding the cores.
@@ -217,13 +218,16 @@ def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, b
 
 
 def input_digests(policy_args: list[str]) -> dict[str, str]:
-    """Digests of the files a command reads by name: the presets it includes (`--policy=include <yaml>`) and the
-    weights it starts from (`--policy.path=<dir>`). The same command over an edited preset or a retrained
-    checkpoint is another run, not one to reuse or resume."""
-    files = [arg.split(" ", 1)[1] for arg in policy_args if arg.startswith("--policy=include ")]
-    files += [str(Path(arg.split("=", 1)[1]) / "model.safetensors") for arg in policy_args
-              if arg.startswith("--policy.path=")]
-    return {path: hashlib.sha1(Path(path).read_bytes()).hexdigest()[:12] for path in files}
+    """Digests of the files a command reads by name: the settings of the presets it includes (`--policy=include
+    <yaml>`, parsed: a comment edited is the same run) and the weights it starts from (`--policy.path=<dir>`). The
+    same command over a preset with other settings or a retrained checkpoint is another run, not one to reuse or
+    resume."""
+    presets = [arg.split(" ", 1)[1] for arg in policy_args if arg.startswith("--policy=include ")]
+    weights = [str(Path(arg.split("=", 1)[1]) / "model.safetensors") for arg in policy_args
+               if arg.startswith("--policy.path=")]
+    contents = {path: json.dumps(yaml.safe_load(Path(path).read_text()), sort_keys=True).encode() for path in presets}
+    contents.update({path: Path(path).read_bytes() for path in weights})
+    return {path: hashlib.sha1(content).hexdigest()[:12] for path, content in contents.items()}
 
 
 def record(settings: dict, root: Path, workers: int = 1) -> tuple[Path, str | None]:

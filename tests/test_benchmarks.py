@@ -450,6 +450,9 @@ def test_an_interrupted_run_resumes_from_its_last_checkpoint(metaworld_dataset, 
     capsys.readouterr()
     assert harness.train(output_dir=interrupted, **args).resumed_from == resumed.resumed_from
     assert "reusing the finished run" in capsys.readouterr().out
+    preset.write_text(preset.read_text() + "# a comment on the settings\n")  # the same settings: the same run
+    assert harness.train(output_dir=interrupted, **args).resumed_from == resumed.resumed_from
+    assert "reusing the finished run" in capsys.readouterr().out
     preset.write_text("type: quest\ntokenizer_steps: 20\n")
     assert harness.train(output_dir=interrupted, **args).resumed_from == ()
     assert "reusing" not in capsys.readouterr().out
