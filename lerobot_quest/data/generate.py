@@ -65,8 +65,6 @@ ENV_DEFAULTS = {
     # noise: lerobot_quest.data.libero.ARM_NOISE; 280 steps: LeRobot's TASK_SUITE_MAX_STEPS of both suites
     "libero": EnvDefaults("pixels_agent_pos", 0.05, 280, score="steps an episode"),
 }
-# The planning experts, recorded by `expert_episodes` (worker processes, attempts kept so a recording resumes).
-PLANNING_ENVS = ("kitchen", "ant_multimodal", "libero")
 LIBERO_DEFAULT_SUITE = "libero_spatial"
 
 
