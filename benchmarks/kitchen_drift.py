@@ -27,7 +27,8 @@ from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
 import lerobot_quest  # noqa: F401  (registers the policies and envs)
 from lerobot_quest.data.kitchen import KITCHEN_EPISODE_LENGTH
-from lerobot_quest.envs.kitchen import KITCHEN_SPLIT_STATE, KitchenEnvConfig, kitchen_task_description
+from lerobot_quest.envs.kitchen import (KITCHEN_SPLIT_STATE, KitchenEnvConfig, joint_positions,
+                                       kitchen_task_description)
 
 EVAL_SEED = 1000  # benchmarks/suite.py's first evaluation seed
 CHECK_STEPS = (20, 60, 120, 240)  # and the last step
@@ -54,8 +55,8 @@ def main() -> None:
     pre, post = make_pre_post_processors(cfg, pretrained_path=str(args.checkpoint))
     dataset = LeRobotDataset(f"local/{args.dataset.name}", root=args.dataset)
     columns = dataset.hf_dataset.with_format("numpy")
-    frames = np.concatenate([np.asarray(columns["observation.state"]),
-                             np.asarray(columns["observation.environment_state"])], axis=1)
+    frames = joint_positions(np.asarray(columns["observation.state"]),
+                             np.asarray(columns["observation.environment_state"]))
     episode_of = np.asarray(columns["episode_index"])
     scale = frames.std(0) + 1e-3
     mean_action = torch.as_tensor(dataset.meta.stats["action"]["mean"], dtype=torch.float32)
@@ -82,11 +83,12 @@ def main() -> None:
         states = []
         for _ in range(args.rollout_length):
             batch = preprocess_observation(observation)
-            states.append(torch.cat([batch["observation.state"][0], batch["observation.environment_state"][0]]))
+            states.append(joint_positions(batch["observation.state"][0].numpy(),
+                                          batch["observation.environment_state"][0].numpy()))
             with torch.no_grad():
                 action = post(policy.select_action(pre({**batch, "task": [kitchen_task_description()]})))
             observation, *_ = env.step(action.numpy())
-        drift.append(nearest(frames, torch.stack(states).numpy(), scale))
+        drift.append(nearest(frames, np.stack(states), scale))
     env.close()
 
     held = np.concatenate(held_out)
