@@ -216,21 +216,27 @@ def replanning(files: list[dict]) -> Cells:
                  f"new chunk ({counts}).")
 
 
-def kitchen(files: list[dict]) -> Cells:
-    (data,) = files
-    meta, summary = data["meta"], data["summary"]
-    lerobot = [peer for peer in ("diffusion", "act") if peer in summary]
-    best = max(lerobot, key=lambda peer: summary[peer]["goals"], default=None)
-    missing = [peer for peer in ("diffusion", "act") if peer not in summary]
-    return Cells(
-        quest=f"{summary['quest']['goals']:.2f}",
-        quest_vqbet=f"{summary['quest_vqbet']['goals']:.2f}",
-        peer=f"{best} {summary[best]['goals']:.2f}" if best else NONE,
-        budget=f"{meta['epochs']} of 1,000 epochs, {meta['demos']} of 566 demos",
-        seeds=f"{len(meta['trained_seeds'])} × {meta['episodes']}",
-        note="`kitchen_state.json`: expected tasks completed of 4, our expert's demonstrations (the paper: 566 "
-             "human ones), the 30 joint positions split robot / objects."
-             + (f" LeRobot's {' and '.join(missing)} not run yet." if missing else ""))
+def multigoal(unit: str, paper_epochs: int, paper_demos: str, what: str) -> Callable[[list[dict]], Cells]:
+    """A benchmarks/suite.py results file (Kitchen, Ant): the `unit` (tasks, goals) completed of 4 at the last
+    checkpoint, the mean over the seeds trained; `what` says what was recorded and observed."""
+    def read(files: list[dict]) -> Cells:
+        (data,) = files
+        meta, summary = data["meta"], data["summary"]
+
+        def goals(peer: str) -> str:
+            return f"{summary[peer]['goals']:.2f}" if peer in summary else NONE
+
+        lerobot = [peer for peer in ("diffusion", "act") if peer in summary]
+        best = max(lerobot, key=lambda peer: summary[peer]["goals"], default=None)
+        missing = [peer for peer in ("quest", "quest_vqbet", "diffusion", "act") if peer not in summary]
+        return Cells(
+            quest=goals("quest"), quest_vqbet=goals("quest_vqbet"),
+            peer=f"{best} {summary[best]['goals']:.2f}" if best else NONE,
+            budget=f"{meta['epochs']} of {paper_epochs:,} epochs, {meta['demos']} of {paper_demos} demos",
+            seeds=f"{len(meta['trained_seeds'])} × {meta['episodes']}",
+            note=f"`{meta['spec']}.json`: expected {unit} completed of 4, {what}."
+                 + (f" Not run yet: {', '.join(missing)}." if missing else ""))
+    return read
 
 
 # The rows, in order: (label, source files, how a cell is read, the paper's number).
@@ -252,8 +258,9 @@ ROWS = (
     Row("[Quickstart](docs/benchmarks/quickstart.md) (%)", (), None),
     Row("[Training step, stage 2, batch 64](docs/benchmarks/speed.md)", ("speed.json",), training_step),
     Row("[Replanning `select_action`, batch 1](docs/benchmarks/speed.md)", ("speed.json",), replanning),
-    Row("[Kitchen, state](docs/benchmarks/kitchen_ant.md) (tasks of 4)", ("kitchen_state.json",), kitchen,
-        "3.66 (VQ-BeT, Table 2)"),
+    Row("[Kitchen, state](docs/benchmarks/kitchen_ant.md) (tasks of 4)", ("kitchen_state.json",),
+        multigoal("tasks", 1000, "566", "our expert's demonstrations (the paper: 566 human ones), the 30 joint "
+                  "positions split robot / objects"), "3.66 (VQ-BeT, Table 2)"),
 )
 NO_FILE_NOTE = ("No results file yet: `scripts/quickstart.sh` prints its success rates and writes none under "
                 "benchmarks/results/; its figures are in [quickstart.md](docs/benchmarks/quickstart.md).")
