@@ -49,12 +49,17 @@ def task_flags(columns: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     return distances < 1.0, distances
 
 
+# Why ours fall behind ACT here (docs/benchmarks/kitchen_ant.md): a policy that sees its last 10 states can fit a
+# smooth expert by continuing its motion, and then continues its own mistakes.
+ABLATIONS = {"quest_vqbet_obs1": ("quest_vqbet", ("--policy.n_obs_steps=1",))}
+
+
 def spec(name: str, obs_type: str, peers: dict, paper: dict, title: str) -> Spec:
     return Spec(name=name, title=title, recipe={"env": "kitchen", "obs_type": obs_type, "seed": 0},
                 episode_length=KITCHEN_EPISODE_LENGTH,
                 env=lambda length: KitchenEnvConfig(obs_type=obs_type, episode_length=length),
                 peers=peers, modes=MODES, goals=task_flags, n_goals=4, n_orders_from=7, paper=paper,
-                target=3.0,
+                target=3.0, ablations=ABLATIONS,
                 notes=f"Episodes of {KITCHEN_EPISODE_LENGTH} steps, recording and evaluation alike (the env's "
                       "default 280 would cut 5 % of the expert's 4-task episodes short).")
 

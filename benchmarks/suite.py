@@ -17,7 +17,7 @@ import dataclasses
 import math
 import statistics
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import harness
@@ -70,6 +70,14 @@ class Spec:
     paper: dict[str, float]  # the VQ-BeT paper's expected goals per method, for reference
     target: float  # quest_vqbet's target in expected goals
     notes: str = ""
+    # Variants of a peer that test a hypothesis, run only when `--peers` names them: name -> (the peer, the flags
+    # added to its own). A call of ablations alone writes its own results file (<name>_<ablations>).
+    ablations: dict[str, tuple[str, tuple[str, ...]]] = field(default_factory=dict)
+
+
+def base_peer(spec: Spec, peer: str) -> str:
+    """The peer an ablation varies (a peer is its own)."""
+    return spec.ablations[peer][0] if peer in spec.ablations else peer
 
 
 def goal_metrics(orders: list[list[int]], counts: list[int], n_goals: int) -> dict:
@@ -125,18 +133,20 @@ def evaluate(spec: Spec, checkpoint: Path, budget: Budget) -> dict:
     return harness.cached_json(checkpoint.parent / name, run)
 
 
-def steps(peer: str, budget: Budget, spe: int) -> tuple[int, int]:
+def steps(spec: Spec, peer: str, budget: Budget, spe: int) -> tuple[int, int]:
     """(tokenizer steps, total steps) of a peer: the same epochs for every peer."""
-    return (budget.tokenizer_epochs * spe if peer in TWO_STAGE else 0), budget.epochs * spe
+    return (budget.tokenizer_epochs * spe if base_peer(spec, peer) in TWO_STAGE else 0), budget.epochs * spe
 
 
 def peer_args(spec: Spec, peer: str, tokenizer_steps: int) -> list[str]:
-    return [*spec.peers[peer], *([f"--policy.tokenizer_steps={tokenizer_steps}"] if peer in TWO_STAGE else [])]
+    base = base_peer(spec, peer)
+    return [*spec.peers[base], *(spec.ablations[peer][1] if peer in spec.ablations else ()),
+            *([f"--policy.tokenizer_steps={tokenizer_steps}"] if base in TWO_STAGE else [])]
 
 
 def curve(spec: Spec, peer: str, out: Path, budget: Budget, spe: int) -> dict[float, dict]:
     """The saved curve checkpoints past the tokenizer stage, evaluated, by epochs."""
-    tokenizer_steps, total = steps(peer, budget, spe)
+    tokenizer_steps, total = steps(spec, peer, budget, spe)
     points = {}
     for step, checkpoint in harness.curve_checkpoints(out, budget.curve_every * spe, total).items():
         if step > tokenizer_steps:
@@ -147,7 +157,7 @@ def curve(spec: Spec, peer: str, out: Path, budget: Budget, spe: int) -> dict[fl
 
 
 def run_peer(spec: Spec, peer: str, seed: int, data: Path, work: Path, budget: Budget, spe: int) -> dict:
-    tokenizer_steps, total = steps(peer, budget, spe)
+    tokenizer_steps, total = steps(spec, peer, budget, spe)
     out = work / f"{peer}_seed{seed}"
     print(f"... {peer} seed {seed}: {budget.epochs} epochs, {total} steps", flush=True)
     trained = harness.train(peer_args(spec, peer, tokenizer_steps), data, out, total, budget.batch_size, seed,
@@ -181,7 +191,7 @@ def targets(spec: Spec, summary: dict) -> list[list[object]]:
         bar = vqbet["goals"] - (vqbet["goals_std"] or 0.0)
         rows.append(["quest >= quest_vqbet - 1 std", f"{summary['quest']['goals']:.2f} vs {bar:.2f}",
                      met(summary["quest"]["goals"] >= bar)])
-    theirs = [summary[p]["goals"] for p in summary if p not in OURS]
+    theirs = [summary[p]["goals"] for p in summary if base_peer(spec, p) not in OURS]
     if theirs:
         for ours in (p for p in OURS if p in summary):
             rows.append([f"{ours} >= best LeRobot peer + 0.5", f"{summary[ours]['goals']:.2f} vs {max(theirs):.2f}",
@@ -202,6 +212,9 @@ def markdown(spec: Spec, meta: dict, budget: Budget, demos: dict, results: dict,
     left_out = [peer for peer in spec.peers if peer not in results]
     if left_out:
         lines += [f"Not run in this call: {', '.join(left_out)}.", ""]
+    for peer in (p for p in results if p in spec.ablations):
+        base, flags = spec.ablations[peer]
+        lines += [f"`{peer}`: {base} with `{' '.join(flags)}`.", ""]
     columns = ["", f"goals (of {n})", "± std (seeds)", *(f"p{k}" for k in range(1, n + 1)),
                f"p{n} entropy (bits)", "distinct orders", "final loss", "train min (mean)"]
     rows = [["demonstrations", demos["goals"], None, *demos["p"], demos["entropy_bits"], demos["distinct_orders"],
@@ -267,6 +280,13 @@ def plot(spec: Spec, demos: dict, results: dict, summary: dict, path: Path) -> N
     plt.close(fig)
 
 
+def results_name(spec: Spec, mode: str, peers: list[str]) -> str:
+    """The results file stem: the spec's (and a mode's other than the first); a call of ablations alone writes
+    beside it, so that it never replaces the peers' table."""
+    name = spec.name if mode == next(iter(spec.modes)) else f"{spec.name}_{mode}"
+    return name if any(peer in spec.peers for peer in peers) else "_".join([name, *peers])
+
+
 def main(specs: dict[str, Spec], doc: str) -> None:
     modes = next(iter(specs.values())).modes
     parser = harness.mode_parser(doc, modes)
@@ -282,9 +302,10 @@ def main(specs: dict[str, Spec], doc: str) -> None:
     spec = specs[args.setting]
     budget = harness.resolve_mode(args, spec.modes)
     peers = args.peers or list(spec.peers)
-    unknown = [p for p in peers if p not in spec.peers]
+    unknown = [p for p in peers if p not in spec.peers and p not in spec.ablations]
     if unknown:
-        raise SystemExit(f"--peers: {unknown} are not peers of {spec.name} ({list(spec.peers)})")
+        raise SystemExit(f"--peers: {unknown} are not peers of {spec.name} ({list(spec.peers)}) nor its "
+                         f"ablations ({list(spec.ablations)})")
     seeds = args.only_seeds if args.only_seeds is not None else list(range(budget.seeds))
     recipe = {**spec.recipe, "episodes_per_task": budget.demos, "episode_length": spec.episode_length}
     data, expert = harness.record(recipe,
@@ -310,7 +331,7 @@ def main(specs: dict[str, Spec], doc: str) -> None:
     meta = harness.machine_info(mode=args.mode, spec=spec.name, recipe=recipe, eval_seed=EVAL_SEED,
                                 frames=harness.dataset_frames(data), expert=expert, peers=peers, trained_seeds=seeds,
                                 **dataclasses.asdict(budget))
-    name = spec.name if args.mode == next(iter(spec.modes)) else f"{spec.name}_{args.mode}"
+    name = results_name(spec, args.mode, peers)
     harness.write_results(args.results_dir, name, meta, {"demonstrations": demos, "summary": summary,
                                                          "results": results},
                           markdown(spec, meta, budget, demos, results, summary))

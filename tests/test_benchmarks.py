@@ -157,6 +157,20 @@ def test_vqbet_goal_metrics_cap_the_count_at_the_demonstrations_goals():
     assert aggregate(runs)["goals"] == 2.5 and aggregate(runs)["goals_std"] == pytest.approx(0.7071, abs=1e-4)
 
 
+def test_an_ablation_trains_as_its_peer_with_its_flags_and_alone_writes_its_own_results():
+    sys.path.insert(0, str(BENCHMARKS))
+    import kitchen
+    from suite import peer_args, results_name, steps
+
+    spec, budget = kitchen.SPECS["kitchen_state"], kitchen.MODES["quick"]
+    ablated = peer_args(spec, "quest_vqbet_obs1", 7)
+    assert ablated == [*peer_args(spec, "quest_vqbet", 7)[:-1], "--policy.n_obs_steps=1",
+                       "--policy.tokenizer_steps=7"]  # after the preset's include, so the flag wins
+    assert steps(spec, "quest_vqbet_obs1", budget, 10) == steps(spec, "quest_vqbet", budget, 10) == (20, 100)
+    assert results_name(spec, "quick", ["quest_vqbet", "quest_vqbet_obs1"]) == "kitchen_state"
+    assert results_name(spec, "quick", ["quest_vqbet_obs1"]) == "kitchen_state_quest_vqbet_obs1"
+
+
 def test_a_few_shot_variant_runs_for_the_peer_it_names_only():
     sys.path.insert(0, str(BENCHMARKS))
     import metaworld_ml45 as bench
