@@ -26,6 +26,9 @@ PEERS = {"quest": (f"--policy=include {PRESETS / 'quest_cpu.yaml'}",),
 # the quick mode trains 4 epochs (one on the tokenizer); quest_vqbet's preset sees a window of 100 frames.
 MODES = {"quick": Budget(demos=200, epochs=4, tokenizer_epochs=1, batch_size=64, episodes=50, curve_every=2,
                          record_workers=2)}
+# The paper's window of 100 frames makes a prior update ~3.7 s on one CPU core (a 6-layer GPT over 110 tokens, and
+# 100 frames loaded a sample): quest_vqbet seeing the last 10, as on Kitchen, is what this CPU can train.
+ABLATIONS = {"quest_vqbet_obs10": ("quest_vqbet", ("--policy.n_obs_steps=10",))}
 
 
 def goal_flags(columns: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -40,7 +43,7 @@ SPECS = {"ant": Spec(name="ant", title="Multimodal Ant", recipe={"env": "ant_mul
                      goals=goal_flags, n_goals=4, n_orders_from=4,
                      # VQ-BeT paper Table 2 (unconditional); Table 9: VQ-BeT's p4-entropy 4.20 bits.
                      paper={"VQ-BeT": 3.22, "DiffusionPolicy-T": 2.90, "DiffusionPolicy-C": 3.12, "BeT": 2.73},
-                     target=2.8)}
+                     target=2.8, ablations=ABLATIONS)}
 
 if __name__ == "__main__":
     main(SPECS, __doc__)
