@@ -20,15 +20,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from lerobot.configs.policies import PreTrainedConfig
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.envs.utils import preprocess_observation
-from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
-import lerobot_quest  # noqa: F401  (registers the policies and envs)
 from lerobot_quest.data.kitchen import KITCHEN_EPISODE_LENGTH
 from lerobot_quest.envs.kitchen import (KITCHEN_SPLIT_STATE, KitchenEnvConfig, joint_positions,
                                        kitchen_task_description)
+
+import harness
 
 EVAL_SEED = 1000  # benchmarks/suite.py's first evaluation seed
 CHECK_STEPS = (20, 60, 120, 240)  # and the last step
@@ -49,10 +48,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, help="write the numbers as JSON here")
     args = parser.parse_args()
     torch.manual_seed(0)
-    cfg = PreTrainedConfig.from_pretrained(args.checkpoint)
-    cfg.device = "cpu"
-    policy = get_policy_class(cfg.type).from_pretrained(args.checkpoint, config=cfg).eval()
-    pre, post = make_pre_post_processors(cfg, pretrained_path=str(args.checkpoint))
+    policy, pre, post = harness.load_policy(args.checkpoint)
     dataset = LeRobotDataset(f"local/{args.dataset.name}", root=args.dataset)
     columns = dataset.hf_dataset.with_format("numpy")
     frames = joint_positions(np.asarray(columns["observation.state"]),

@@ -21,12 +21,9 @@ from pathlib import Path
 import numpy as np
 import torch
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot.policies.factory import make_pre_post_processors
 
-import lerobot_policy_quest  # noqa: F401  (registers the policy types)
 from lerobot_quest.data.pusht import TRAIN_SEED_OFFSET
 from lerobot_quest.envs.pusht import PUSHT_TASK, make_pusht_env
-from lerobot_quest.policies.quest.modeling_quest import QuestPolicy
 
 import harness
 import pusht
@@ -42,8 +39,7 @@ def main() -> None:
     checkpoint = pusht.run_dir(args.work_dir, "image", "quest") / "checkpoints" / "last" / "pretrained_model"
     if not checkpoint.is_dir():
         parser.error(f"--work-dir: no {checkpoint} (run benchmarks/pusht.py --settings image --peers quest first)")
-    policy = QuestPolicy.from_pretrained(checkpoint).eval()
-    preprocess, _ = make_pre_post_processors(policy.config, pretrained_path=str(checkpoint))
+    policy, preprocess, _ = harness.load_policy(checkpoint)
     recording = pusht.recording_dir(args.work_dir, "image")
     dataset = LeRobotDataset(f"local/{recording.name}", root=recording)
     env = make_pusht_env(obs_type="pixels_agent_pos")

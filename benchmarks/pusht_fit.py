@@ -25,10 +25,7 @@ import torch
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
-from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 from torch.utils.data import DataLoader, Subset
-
-import lerobot_policy_quest  # noqa: F401  (registers the policy types)
 
 import harness
 import pusht
@@ -96,8 +93,7 @@ def main() -> None:
     results, per_episode, rows = {}, {}, []
     for step in steps:
         epochs = round(step / spe, 2)
-        policy = get_policy_class(config.type).from_pretrained(saved[step]).eval()
-        preprocess, _ = make_pre_post_processors(policy.config, pretrained_path=str(saved[step]))
+        policy, preprocess, _ = harness.load_policy(saved[step])
         for name, dataset in datasets.items():
             torch.manual_seed(0)  # the decoded losses sample codes from the prior
             with torch.no_grad():
