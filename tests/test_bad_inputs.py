@@ -3,6 +3,7 @@ feature), or handled correctly, and nothing that was there before is lost."""
 
 from __future__ import annotations
 
+import importlib.metadata
 import inspect
 import json
 import os
@@ -288,13 +289,30 @@ def test_every_subcommand_help_exits_zero(argv, capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("command", [["lerobot-quest-libero-setup", "--help"], ["lerobot-quest-tokenizer", "--help"],
-                                     ["lerobot-quest-convert", "--help"],
-                                     ["lerobot-quest-generate", "--help"]], ids=lambda c: c[0])
-def test_help_exits_zero(command):
-    proc = subprocess.run([str(BIN / command[0]), *command[1:]], capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "usage" in proc.stdout.lower()
+def test_every_console_script_has_help_that_exits_zero():
+    """Each console script of the package, called as its wrapper calls it (the entry point's function with
+    `--help`), all in one interpreter so LeRobot is imported once."""
+    scripts = importlib.metadata.distribution("lerobot_policy_quest").entry_points.select(group="console_scripts")
+    assert {s.name for s in scripts} >= {"lerobot-quest-generate", "lerobot-quest-tokenizer", "lerobot-quest-convert",
+                                         "lerobot-quest-libero-setup", "lerobot-quest-policy-server"}
+    assert all((BIN / s.name).is_file() for s in scripts)
+    code = f"""import contextlib, importlib.metadata, io, json, sys
+ends = {{}}
+for script in importlib.metadata.distribution("lerobot_policy_quest").entry_points.select(group="console_scripts"):
+    sys.argv, out = [script.name, "--help"], io.StringIO()
+    try:
+        with contextlib.redirect_stdout(out):
+            script.load()()
+        code = "returned"
+    except SystemExit as error:
+        code = error.code
+    ends[script.name] = [code, "usage" in out.getvalue().lower()]
+print(json.dumps(ends))
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ends = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert ends == {s.name: [0, True] for s in scripts}, ends
 
 
 def test_unknown_subcommand_is_named():

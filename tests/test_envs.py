@@ -15,7 +15,7 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.envs.factory import make_env
 
 from lerobot_quest.data.generate import GenerateConfig, generate
-from lerobot_quest.envs.ant import ANT_GOALS, AntMultimodalEnvConfig, ant_features
+from lerobot_quest.envs.ant import ANT_GOALS, AntMultimodalEnvConfig
 from lerobot_quest.envs.kitchen import (KITCHEN_TASKS, KitchenEnvConfig, joint_positions, kitchen_features,
                                         task_distances)
 from lerobot_quest.envs.maze import MAZE_FPS, MAZE_GOALS, MazeEnvConfig, maze_features
@@ -264,14 +264,12 @@ def _write(root: Path, cfg, features: dict, scale: float) -> Path:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("env_type", ["maze", "kitchen", "ant_multimodal"])
+@pytest.mark.parametrize("env_type", ["maze", "kitchen"])  # ant_multimodal: tests/test_planning_experts.py
 def test_tiny_quest_trains_and_lerobot_eval_runs(env_type, maze_dataset, tmp_path):
     if env_type == "maze":
         dataset = maze_dataset
-    elif env_type == "kitchen":
-        dataset = _write(tmp_path / "kitchen_random", KitchenEnvConfig(), kitchen_features(), 0.5)
     else:
-        dataset = _write(tmp_path / "ant_random", AntMultimodalEnvConfig(), ant_features(), 30.0)
+        dataset = _write(tmp_path / "kitchen_random", KitchenEnvConfig(), kitchen_features(), 0.5)
     run = tmp_path / "run"
     env_args = [f"--env.type={env_type}", "--env.episode_length=8", "--env.image_size=32"]
     train(dataset, run, *TINY_QUEST, *env_args, "--env_eval_freq=0", "--steps=2", "--save_freq=2",

@@ -60,11 +60,15 @@ def test_recorded_episodes_replay_train_and_evaluate(env_type, tmp_path):
     env.close()
 
     run = tmp_path / "run"
-    env_args = [f"--env.type={env_type}", f"--env.obs_type={obs_type}", "--env.episode_length=8"]
+    env_args = [f"--env.type={env_type}", f"--env.obs_type={obs_type}", "--env.episode_length=8", "--env.image_size=32"]
     train(root, run, *TINY_QUEST, *env_args, "--env_eval_freq=0", "--steps=2", "--save_freq=2",
           "--policy.tokenizer_steps=1")
     run_cli("lerobot-eval", f"--policy.path={run / 'checkpoints' / 'last' / 'pretrained_model'}", *env_args,
             "--eval.n_episodes=1", "--eval.batch_size=1", "--eval.use_async_envs=false",
             f"--output_dir={tmp_path / 'eval'}", "--policy.device=cpu")
     overall = load_json(tmp_path / "eval" / "eval_info.json")["overall"]
-    assert overall["n_episodes"] == 1 and overall["pc_success"] == 0.0, overall
+    # lerobot-eval ran to its end, so every action was finite (the envs refuse NaN/inf: tests/test_envs.py). An
+    # untrained policy reaches a whole number of goals (+1 reward each) in 8 steps, never all four (success).
+    assert overall["n_episodes"] == 1 and overall["avg_sum_reward"] in (0.0, 1.0, 2.0, 3.0), overall
+    assert overall["pc_success"] == 0.0, overall
+    assert list((tmp_path / "eval" / "videos").rglob("*.mp4"))
