@@ -50,8 +50,10 @@ def task_flags(columns: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
 
 
 # Why ours fall behind ACT here (docs/benchmarks/kitchen_ant.md): a policy that sees its last 10 states can fit a
-# smooth expert by continuing its motion, and then continues its own mistakes.
-ABLATIONS = {"quest_vqbet_obs1": ("quest_vqbet", ("--policy.n_obs_steps=1",))}
+# smooth expert by continuing its motion, and then continues its own mistakes; quest replans after 4 of its 16
+# actions where ACT executes 8 (the same training: n_action_steps is read at inference only).
+ABLATIONS = {"quest_vqbet_obs1": ("quest_vqbet", ("--policy.n_obs_steps=1",)),
+             "quest_replan8": ("quest", ("--policy.n_action_steps=8",))}
 
 
 def spec(name: str, obs_type: str, peers: dict, paper: dict, title: str) -> Spec:
