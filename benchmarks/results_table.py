@@ -216,9 +216,10 @@ def replanning(files: list[dict]) -> Cells:
                  f"new chunk ({counts}).")
 
 
-def multigoal(unit: str, paper_epochs: int, paper_demos: str, what: str) -> Callable[[list[dict]], Cells]:
+def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str) -> Callable[[list[dict]], Cells]:
     """A benchmarks/suite.py results file (Kitchen, Ant): the `unit` (tasks, goals) completed of 4 at the last
-    checkpoint, the mean over the seeds trained; `what` says what was recorded and observed."""
+    checkpoint, the mean over the seeds trained; `what` says what was recorded and observed (`paper_demos`: None
+    where the paper does not say how many)."""
     def read(files: list[dict]) -> Cells:
         (data,) = files
         meta, summary = data["meta"], data["summary"]
@@ -232,7 +233,8 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str, what: str) -> Call
         return Cells(
             quest=goals("quest"), quest_vqbet=goals("quest_vqbet"),
             peer=f"{best} {summary[best]['goals']:.2f}" if best else NONE,
-            budget=f"{meta['epochs']} of {paper_epochs:,} epochs, {meta['demos']} of {paper_demos} demos",
+            budget=f"{meta['epochs']} of {paper_epochs:,} epochs, {meta['demos']}"
+                   + (f" of {paper_demos} demos" if paper_demos else " demos"),
             seeds=f"{len(meta['trained_seeds'])} × {meta['episodes']}",
             note=f"`{meta['spec']}.json`: expected {unit} completed of 4, {what}."
                  + (f" Not run yet: {', '.join(missing)}." if missing else ""))
@@ -261,6 +263,9 @@ ROWS = (
     Row("[Kitchen, state](docs/benchmarks/kitchen_ant.md) (tasks of 4)", ("kitchen_state.json",),
         multigoal("tasks", 1000, "566", "our expert's demonstrations (the paper: 566 human ones), the 30 joint "
                   "positions split robot / objects"), "3.66 (VQ-BeT, Table 2)"),
+    Row("[Multimodal Ant](docs/benchmarks/kitchen_ant.md) (goals of 4)", ("ant.json",),
+        multigoal("goals", 300, None, "our model-predictive expert's demonstrations (the paper does not say how many "
+                  "it trained on), the 29-d state"), "3.22 (VQ-BeT, Table 2)"),
 )
 NO_FILE_NOTE = ("No results file yet: `scripts/quickstart.sh` prints its success rates and writes none under "
                 "benchmarks/results/; its figures are in [quickstart.md](docs/benchmarks/quickstart.md).")
