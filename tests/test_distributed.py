@@ -4,6 +4,7 @@ group, the synchronised residual-VQ codebook updates, and the quantisers under a
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import signal
@@ -13,6 +14,7 @@ import traceback
 import warnings
 from pathlib import Path
 
+import psutil
 import pytest
 import torch
 import torch.distributed as dist
@@ -65,7 +67,13 @@ def torchrun_train(dataset: Path, output_dir: Path, *args: str, timeout: float =
                 log_path.read_text()[-6000:]
     finally:
         if proc.poll() is None:
+            # torchrun starts each rank in a session of its own: its process group alone would leave a deadlocked
+            # rank running (seen: one asleep 36 min after the suite had passed).
+            ranks = psutil.Process(proc.pid).children(recursive=True)
             os.killpg(proc.pid, signal.SIGKILL)
+            for rank in ranks:
+                with contextlib.suppress(psutil.NoSuchProcess):
+                    rank.kill()
             proc.wait()
     return log_path.read_text()
 
