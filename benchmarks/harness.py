@@ -353,16 +353,15 @@ def override_fields(policy_cfg, overrides: dict) -> None:
         setattr(policy_cfg, field_name, value)
 
 
-def load_policy(checkpoint: Path, **overrides):
+def load_policy(checkpoint: Path):
     """A saved policy on the CPU in eval mode with its saved pre- and postprocessors, for scripts that call it on
-    frames of their own; `overrides` set config fields as `--policy.<field>=...` would."""
+    frames of their own."""
     import lerobot_policy_quest  # noqa: F401  (registers our policies, as LeRobot's plugin scan does)
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 
     config = PreTrainedConfig.from_pretrained(checkpoint)
     config.device = "cpu"
-    override_fields(config, overrides)
     policy = get_policy_class(config.type).from_pretrained(checkpoint, config=config).eval()
     preprocessor, postprocessor = make_pre_post_processors(
         config, pretrained_path=str(checkpoint), preprocessor_overrides={"device_processor": {"device": "cpu"}})
