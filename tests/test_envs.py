@@ -256,20 +256,16 @@ def test_maze_expert_dataset_visits_all_corners(maze_dataset):
     assert LeRobotDataset("local/maze_expert", root=maze_dataset).num_episodes == 4
 
 
-def _write(root: Path, cfg, features: dict, scale: float) -> Path:
-    from lerobot_quest.data.writer import write_dataset
-
-    write_dataset(root, f"local/{root.name}", cfg.fps, features, random_episodes(cfg, 2, 16, scale))
-    return root
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("env_type", ["maze", "kitchen"])  # ant_multimodal: tests/test_planning_experts.py
 def test_tiny_quest_trains_and_lerobot_eval_runs(env_type, maze_dataset, tmp_path):
     if env_type == "maze":
         dataset = maze_dataset
     else:
-        dataset = _write(tmp_path / "kitchen_random", KitchenEnvConfig(), kitchen_features(), 0.5)
+        from lerobot_quest.data.writer import write_dataset
+
+        dataset, cfg = tmp_path / "kitchen_random", KitchenEnvConfig()
+        write_dataset(dataset, "local/kitchen_random", cfg.fps, kitchen_features(), random_episodes(cfg, 2, 16, 0.5))
     run = tmp_path / "run"
     env_args = [f"--env.type={env_type}", "--env.episode_length=8", "--env.image_size=32"]
     train(dataset, run, *TINY_QUEST, *env_args, "--env_eval_freq=0", "--steps=2", "--save_freq=2",
