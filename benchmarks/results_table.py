@@ -47,8 +47,8 @@ class Cells:
 @dataclass(frozen=True)
 class Row:
     label: str  # Markdown, linking the write-up (paths from the repository root: README.md and BENCHMARKS.md sit there)
-    files: tuple[str, ...]  # under the results dir; empty where no results file exists yet
-    read: Callable[[list[dict]], Cells] | None  # the loaded files, in `files` order
+    files: tuple[str, ...]  # under the results dir
+    read: Callable[[list[dict]], Cells]  # the loaded files, in `files` order
     paper: str = NONE
 
 
@@ -216,6 +216,22 @@ def replanning(files: list[dict]) -> Cells:
                  f"new chunk ({counts}).")
 
 
+def quickstart(files: list[dict]) -> Cells:
+    (data,) = files
+    result, settings = data["result"], data["meta"]["settings"]
+    epochs = int(settings["STEPS"]) * 32 / result["frames"]  # the script trains at batch 32
+    stages = ", ".join(f"{stage} {seconds / 60:.1f}" for stage, seconds in result["stage_s"].items())
+    return Cells(
+        quest=f"{result['overall_pc']:.1f}",
+        budget=f"{epochs:.0f} epochs, {settings['EPISODES']} demos a task, {len(result['success_pc'])} tasks",
+        seeds=f"1 × {len(result['success_pc'])} tasks × {settings['EVAL_EPISODES']}",
+        note=f"`quickstart.json` (`benchmarks/quickstart.py`): `scripts/quickstart.sh` as shipped, three easy "
+             f"MetaWorld tasks of ours (no paper reports them), "
+             + ", ".join(f"{task} {rate:.0f} %" for task, rate in result["success_pc"].items())
+             + f"; {result['wall_s'] / 60:.1f} min on {data['meta']['nproc']} cores, the venv set up (minutes: "
+               f"{stages}), peak memory {result['peak_rss_gb']:.2f} GB.")
+
+
 def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str) -> Callable[[list[dict]], Cells]:
     """A benchmarks/suite.py results file (Kitchen, Ant): the `unit` (tasks, goals) completed of 4 at the last
     checkpoint, the mean over the seeds trained; `what` says what was recorded and observed (`paper_demos`: None
@@ -257,7 +273,7 @@ ROWS = (
     Row("[MetaWorld from the camera, 5 tasks](docs/benchmarks/metaworld_camera.md) (%)",
         ("metaworld_ml45_medium_pixels_robot_state_quest.json", "metaworld_ml45_pixels_robot_state_quest.json",
          "metaworld_ml45_pixels_robot_state_quest_offset.json"), metaworld_camera, "86.0 (QueST, Table 11)"),
-    Row("[Quickstart](docs/benchmarks/quickstart.md) (%)", (), None),
+    Row("[Quickstart](docs/benchmarks/quickstart.md) (%)", ("quickstart.json",), quickstart),
     Row("[Training step, stage 2, batch 64](docs/benchmarks/speed.md)", ("speed.json",), training_step),
     Row("[Replanning `select_action`, batch 1](docs/benchmarks/speed.md)", ("speed.json",), replanning),
     Row("[Kitchen, state](docs/benchmarks/kitchen_ant.md) (tasks of 4)", ("kitchen_state.json",),
@@ -267,8 +283,6 @@ ROWS = (
         multigoal("goals", 300, None, "our model-predictive expert's demonstrations (the paper does not say how many "
                   "it trained on), the 29-d state"), "3.22 (VQ-BeT, Table 2)"),
 )
-NO_FILE_NOTE = ("No results file yet: `scripts/quickstart.sh` prints its success rates and writes none under "
-                "benchmarks/results/; its figures are in [quickstart.md](docs/benchmarks/quickstart.md).")
 
 
 def checkout(files: list[dict]) -> str:
@@ -283,7 +297,7 @@ def table(results_dir: Path) -> str:
     notes = []
     for number, row in enumerate(ROWS, start=1):
         files = [json.loads((results_dir / name).read_text()) for name in row.files]
-        cells = row.read(files) if row.read else Cells(note=NO_FILE_NOTE)
+        cells = row.read(files)
         values = (cells.quest, cells.quest_offset, cells.quest_vqbet, cells.peer, row.paper, cells.budget,
                   cells.seeds, checkout(files))
         lines.append(f"| {row.label} [{number}] | " + " | ".join(values) + " |")

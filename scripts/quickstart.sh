@@ -8,9 +8,13 @@
 # which takes ~10x longer than the rollouts themselves with software OpenGL; all episodes of a task run in one
 # batch (LeRobot 0.6.1's recording cannot take a second batch of the same task: its folders already exist).
 # Environment overrides: TASKS, EPISODES, STEPS, TOKENIZER_STEPS, EVAL_EPISODES, OUT.
+# Each stage prints its wall time as it ends (benchmarks/quickstart.py reads those lines).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+stage() { local name=$1 start=$SECONDS; shift; "$@"; echo "quickstart: $name took $((SECONDS - start)) s"; }
+start=$SECONDS
 source scripts/setup.sh metaworld
+echo "quickstart: setup took $((SECONDS - start)) s"
 
 TASKS=${TASKS:-button-press-v3,reach-v3,door-open-v3}
 EPISODES=${EPISODES:-50}
@@ -20,13 +24,13 @@ EVAL_EPISODES=${EVAL_EPISODES:-10}
 OUT=${OUT:-outputs/quickstart}
 
 rm -rf "$OUT/train" "$OUT/eval"
-lerobot-quest-generate --env=metaworld --tasks="[$TASKS]" --episodes_per_task="$EPISODES" \
+stage generate lerobot-quest-generate --env=metaworld --tasks="[$TASKS]" --episodes_per_task="$EPISODES" \
   --root="$OUT/data" --repo_id=local/quickstart --overwrite=true
-lerobot-train --policy="include configs/policy/quest_cpu.yaml" --policy.tokenizer_steps="$TOKENIZER_STEPS" \
+stage train lerobot-train --policy="include configs/policy/quest_cpu.yaml" --policy.tokenizer_steps="$TOKENIZER_STEPS" \
   --dataset.repo_id=local/quickstart --dataset.root="$OUT/data" \
   --steps="$STEPS" --batch_size=32 --num_workers=1 --log_freq=500 --save_freq="$STEPS" \
   --output_dir="$OUT/train"
-lerobot-eval --policy.path="$OUT/train/checkpoints/last/pretrained_model" --policy.device=cpu \
+stage eval lerobot-eval --policy.path="$OUT/train/checkpoints/last/pretrained_model" --policy.device=cpu \
   --env="include configs/env/metaworld_state.yaml" --env.task="$TASKS" \
   --eval.n_episodes="$EVAL_EPISODES" --eval.batch_size="$EVAL_EPISODES" --eval.use_async_envs=false --eval.recording=true \
   --output_dir="$OUT/eval"

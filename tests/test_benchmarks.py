@@ -171,6 +171,23 @@ def test_an_ablation_trains_as_its_peer_with_its_flags_and_alone_writes_its_own_
     assert results_name(spec, "quick", ["quest_vqbet_obs1"]) == "kitchen_state_quest_vqbet_obs1"
 
 
+def test_the_quickstart_benchmark_reads_the_scripts_own_defaults_and_stage_times():
+    """benchmarks/quickstart.py measures scripts/quickstart.sh as shipped: it reads the settings from the script's
+    `NAME=${NAME:-default}` lines and the wall times from the lines its `stage` function prints."""
+    sys.path.insert(0, str(BENCHMARKS))
+    import quickstart
+
+    settings = quickstart.script_defaults(quickstart.SCRIPT.read_text())
+    assert {"TASKS", "EPISODES", "STEPS", "TOKENIZER_STEPS", "EVAL_EPISODES"} <= set(settings)
+    assert int(settings["TOKENIZER_STEPS"]) < int(settings["STEPS"]) and "," in settings["TASKS"]
+    printed = subprocess.run(["bash", "-c", "set -e; eval \"$(grep '^stage()' \"$0\")\"; stage demo sleep 1; echo x",
+                              str(quickstart.SCRIPT)], check=True, capture_output=True, text=True).stdout
+    assert list(quickstart.stage_times(printed)) == ["demo"]
+    assert quickstart.stage_times(printed)["demo"] in (1, 2)  # bash's SECONDS counts whole seconds
+    for name in ("generate", "train", "eval"):  # the stages the results row reads
+        assert f"stage {name} " in quickstart.SCRIPT.read_text()
+
+
 def test_a_few_shot_variant_runs_for_the_peer_it_names_only():
     sys.path.insert(0, str(BENCHMARKS))
     import metaworld_ml45 as bench
