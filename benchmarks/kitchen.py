@@ -36,7 +36,10 @@ PEERS = {"quest": (f"--policy=include {PRESETS / 'quest_cpu.yaml'}",),
          "diffusion": DIFFUSION, "act": ACT}
 IMAGE_PEERS = {**PEERS, "diffusion": (*DIFFUSION, *CAMERA, "--policy.use_group_norm=true",
                                       "--policy.crop_shape=[100,100]"), "act": (*ACT, *CAMERA)}
-MODES = {"quick": Budget(demos=200, epochs=10, tokenizer_epochs=2, batch_size=64, episodes=50, curve_every=4)}
+# `long`: the same recording and tokenizer stage, three times the epochs (ACT rose from 0.10 to 0.98 tasks between
+# quick mode's epochs 8 and 10; does quest rise too?).
+MODES = {"quick": Budget(demos=200, epochs=10, tokenizer_epochs=2, batch_size=64, episodes=50, curve_every=4),
+         "long": Budget(demos=200, epochs=30, tokenizer_epochs=2, batch_size=64, episodes=50, curve_every=10)}
 # VQ-BeT paper Table 2 (unconditional, 566 human demonstrations); Table 9: VQ-BeT's p4-entropy 4.07 (image 3.32) bits.
 PAPER = {"VQ-BeT": 3.66, "DiffusionPolicy-T": 3.44, "DiffusionPolicy-C": 2.62, "BeT": 3.07}
 PAPER_IMAGE = {"VQ-BeT": 2.98, "DiffusionPolicy-T": 3.01, "DiffusionPolicy-C": 3.11, "BeT": 2.48}
@@ -51,9 +54,13 @@ def task_flags(columns: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
 
 # Why ours fall behind ACT here (docs/benchmarks/kitchen_ant.md): a policy that sees its last 10 states can fit a
 # smooth expert by continuing its motion, and then continues its own mistakes; quest replans after 4 of its 16
-# actions where ACT executes 8 (the same training: n_action_steps is read at inference only).
+# actions where ACT executes 8 (the same training: n_action_steps is read at inference only), or all 16. And
+# quest_vqbet's prior learning rate: the paper's 5.5e-5 is for 1000 epochs at batch 2048 (~80k updates); the quick
+# mode gives it 5.5k at batch 64.
 ABLATIONS = {"quest_vqbet_obs1": ("quest_vqbet", ("--policy.n_obs_steps=1",)),
-             "quest_replan8": ("quest", ("--policy.n_action_steps=8",))}
+             "quest_replan8": ("quest", ("--policy.n_action_steps=8",)),
+             "quest_replan16": ("quest", ("--policy.n_action_steps=16",)),
+             "quest_vqbet_lr10x": ("quest_vqbet", ("--policy.optimizer_lr=5.5e-4",))}
 
 
 def spec(name: str, obs_type: str, peers: dict, paper: dict, title: str) -> Spec:
