@@ -14,7 +14,7 @@ Writes benchmarks/results/ant[_<mode>].{md,json,png} and <name>_curve.png (bench
 from __future__ import annotations
 
 import numpy as np
-from kitchen import ACT, DIFFUSION, PRESETS
+from kitchen import ACT, DIFFUSION, PRESETS, QUEST_OFFSET, REPLAN
 from suite import Budget, Spec, main
 
 from lerobot_quest.envs.ant import ANT_EPISODE_LENGTH, ANT_GOALS, AntMultimodalEnvConfig
@@ -28,7 +28,7 @@ MODES = {"quick": Budget(demos=200, epochs=4, tokenizer_epochs=1, batch_size=64,
                          record_workers=2)}
 # The paper's window of 100 frames makes a prior update ~3.7 s on one CPU core (a 6-layer GPT over 110 tokens, and
 # 100 frames loaded a sample): quest_vqbet seeing the last 10, as on Kitchen, is what this CPU can train.
-ABLATIONS = {"quest_vqbet_obs10": ("quest_vqbet", ("--policy.n_obs_steps=10",))}
+ABLATIONS = {"quest_vqbet_obs10": ("quest_vqbet", ("--policy.n_obs_steps=10",)), **QUEST_OFFSET}
 
 
 def goal_flags(columns: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -43,7 +43,7 @@ SPECS = {"ant": Spec(name="ant", title="Multimodal Ant", recipe={"env": "ant_mul
                      goals=goal_flags, n_goals=4, n_orders_from=4,
                      # VQ-BeT paper Table 2 (unconditional); Table 9: VQ-BeT's p4-entropy 4.20 bits.
                      paper={"VQ-BeT": 3.22, "DiffusionPolicy-T": 2.90, "DiffusionPolicy-C": 3.12, "BeT": 2.73},
-                     target=2.8, ablations=ABLATIONS)}
+                     target=2.8, ablations=ABLATIONS, inference_ablations=REPLAN)}
 
 if __name__ == "__main__":
     main(SPECS, __doc__)

@@ -53,14 +53,16 @@ def task_flags(columns: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
 
 
 # Why ours fall behind ACT here (docs/benchmarks/kitchen_ant.md): a policy that sees its last 10 states can fit a
-# smooth expert by continuing its motion, and then continues its own mistakes; quest replans after 4 of its 16
-# actions where ACT executes 8 (the same training: n_action_steps is read at inference only), or all 16. And
-# quest_vqbet's prior learning rate: the paper's 5.5e-5 is for 1000 epochs at batch 2048 (~80k updates); the quick
-# mode gives it 5.5k at batch 64.
+# smooth expert by continuing its motion, and then continues its own mistakes; quest_vqbet's prior learning rate
+# (the paper's 5.5e-5 is for 1000 epochs at batch 2048, ~80k updates; the quick mode gives it 5.5k at batch 64);
+# quest without VQ-BeT's offset head (`quest_offset`: +20 points on ML45, 3x PushT's coverage; shared with Ant).
+QUEST_OFFSET = {"quest_offset": ("quest", ("--policy.offset_head=true",))}
 ABLATIONS = {"quest_vqbet_obs1": ("quest_vqbet", ("--policy.n_obs_steps=1",)),
-             "quest_replan8": ("quest", ("--policy.n_action_steps=8",)),
-             "quest_replan16": ("quest", ("--policy.n_action_steps=16",)),
-             "quest_vqbet_lr10x": ("quest_vqbet", ("--policy.optimizer_lr=5.5e-4",))}
+             "quest_vqbet_lr10x": ("quest_vqbet", ("--policy.optimizer_lr=5.5e-4",)), **QUEST_OFFSET}
+# quest replans after 4 of its 16 actions where ACT executes 8: the same checkpoints replanning after 8 or 16.
+# (The committed quest_replan8 / quest_replan16 results trained a run of their own with the flag, before inference
+# ablations reused their peer's: n_action_steps is read at inference only.)
+REPLAN = {f"{peer}_replan{k}": (peer, {"n_action_steps": k}) for peer in ("quest", "quest_offset") for k in (8, 16)}
 
 
 def spec(name: str, obs_type: str, peers: dict, paper: dict, title: str) -> Spec:
@@ -68,7 +70,7 @@ def spec(name: str, obs_type: str, peers: dict, paper: dict, title: str) -> Spec
                 episode_length=KITCHEN_EPISODE_LENGTH,
                 env=lambda length: KitchenEnvConfig(obs_type=obs_type, episode_length=length),
                 peers=peers, modes=MODES, goals=task_flags, n_goals=4, n_orders_from=7, paper=paper,
-                target=3.0, ablations=ABLATIONS,
+                target=3.0, ablations=ABLATIONS, inference_ablations=REPLAN,
                 notes=f"Episodes of {KITCHEN_EPISODE_LENGTH} steps, recording and evaluation alike (the env's "
                       "default 280 would cut 5 % of the expert's 4-task episodes short).")
 

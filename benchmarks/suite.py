@@ -73,11 +73,25 @@ class Spec:
     # Variants of a peer that test a hypothesis, run only when `--peers` names them: name -> (the peer, the flags
     # added to its own). A call of ablations alone writes its own results file (<name>_<ablations>).
     ablations: dict[str, tuple[str, tuple[str, ...]]] = field(default_factory=dict)
+    # Variants of inference settings alone: name -> (a peer or an ablation, `--policy.<field>` values set when its
+    # checkpoints are evaluated, as `lerobot-eval --policy.<field>=...` would). They evaluate that run's
+    # checkpoints and train nothing; `--peers` names them as it names ablations.
+    inference_ablations: dict[str, tuple[str, dict[str, object]]] = field(default_factory=dict)
+
+
+def trained_as(spec: Spec, peer: str) -> str:
+    """The run whose checkpoints a peer evaluates: an inference ablation's target's, else its own."""
+    return spec.inference_ablations[peer][0] if peer in spec.inference_ablations else peer
 
 
 def base_peer(spec: Spec, peer: str) -> str:
     """The peer an ablation varies (a peer is its own)."""
+    peer = trained_as(spec, peer)
     return spec.ablations[peer][0] if peer in spec.ablations else peer
+
+
+def inference_flags(spec: Spec, peer: str) -> str:
+    return " ".join(f"--policy.{key}={value}" for key, value in spec.inference_ablations[peer][1].items())
 
 
 def goal_metrics(orders: list[list[int]], counts: list[int], n_goals: int) -> dict:
@@ -115,13 +129,15 @@ def demonstration_metrics(spec: Spec, root: Path) -> dict:
                       "max": max(lengths)}}
 
 
-def evaluate(spec: Spec, checkpoint: Path, budget: Budget) -> dict:
-    """LeRobot's evaluation of one checkpoint on the spec's env, cached beside it."""
+def evaluate(spec: Spec, checkpoint: Path, budget: Budget, peer: str) -> dict:
+    """LeRobot's evaluation of one checkpoint on the spec's env as `peer` sees it (an inference ablation's settings),
+    cached beside it."""
     env = spec.env(budget.eval_length or spec.episode_length)
+    overrides = spec.inference_ablations[peer][1] if peer in spec.inference_ablations else {}
 
     def run() -> dict:
         info = harness.evaluate(checkpoint, env, budget.episodes, batch_size=min(budget.eval_batch, budget.episodes),
-                                seed=EVAL_SEED, episode_data=True)
+                                seed=EVAL_SEED, episode_data=True, policy_overrides=overrides)
         columns = {key: value.numpy() for key, value in info["episodes"].items()
                    if not key.startswith("observation.image")}
         counts = [round(episode["sum_reward"]) for episode in info["per_episode"]]
@@ -129,8 +145,8 @@ def evaluate(spec: Spec, checkpoint: Path, budget: Budget) -> dict:
         return {**goal_metrics(orders, counts, spec.n_goals), "counts": counts, "orders": orders,
                 "eval_s": info["aggregated"]["eval_s"]}
 
-    name = f"{spec.name}_eval_{budget.episodes}x{env.episode_length}_seed{EVAL_SEED}.json"
-    return harness.cached_json(checkpoint.parent / name, run)
+    name = f"{spec.name}_eval_{budget.episodes}x{env.episode_length}_seed{EVAL_SEED}"
+    return harness.cached_json(checkpoint.parent / f"{name}{f'_{peer}' if overrides else ''}.json", run)
 
 
 def steps(spec: Spec, peer: str, budget: Budget, spe: int) -> tuple[int, int]:
@@ -150,17 +166,22 @@ def curve(spec: Spec, peer: str, out: Path, budget: Budget, spe: int) -> dict[fl
     points = {}
     for step, checkpoint in harness.curve_checkpoints(out, budget.curve_every * spe, total).items():
         if step > tokenizer_steps:
-            points[round(step / spe, 2)] = evaluate(spec, checkpoint, budget)
+            points[round(step / spe, 2)] = evaluate(spec, checkpoint, budget, peer)
             print(f"    {peer} {out.name} after {round(step / spe, 2)} epochs: "
                   f"{points[round(step / spe, 2)]['goals']:.2f} goals", flush=True)
     return points
 
 
+def run_dir(spec: Spec, peer: str, seed: int, work: Path) -> Path:
+    return work / f"{trained_as(spec, peer)}_seed{seed}"
+
+
 def run_peer(spec: Spec, peer: str, seed: int, data: Path, work: Path, budget: Budget, spe: int) -> dict:
     tokenizer_steps, total = steps(spec, peer, budget, spe)
-    out = work / f"{peer}_seed{seed}"
+    out = run_dir(spec, peer, seed, work)
     print(f"... {peer} seed {seed}: {budget.epochs} epochs, {total} steps", flush=True)
-    trained = harness.train(peer_args(spec, peer, tokenizer_steps), data, out, total, budget.batch_size, seed,
+    trained = harness.train(peer_args(spec, trained_as(spec, peer), tokenizer_steps), data, out, total,
+                            budget.batch_size, seed,
                             save_freq=harness.save_freq(budget.save_every, budget.curve_every, spe),
                             num_workers=budget.num_workers)
     points = curve(spec, peer, out, budget, spe)
@@ -212,9 +233,13 @@ def markdown(spec: Spec, meta: dict, budget: Budget, demos: dict, results: dict,
     left_out = [peer for peer in spec.peers if peer not in results]
     if left_out:
         lines += [f"Not run in this call: {', '.join(left_out)}.", ""]
-    for peer in (p for p in results if p in spec.ablations):
-        base, flags = spec.ablations[peer]
-        lines += [f"`{peer}`: {base} with `{' '.join(flags)}`.", ""]
+    for peer in results:
+        if peer in spec.ablations:
+            base, flags = spec.ablations[peer]
+            lines += [f"`{peer}`: {base} with `{' '.join(flags)}`.", ""]
+        elif peer in spec.inference_ablations:
+            lines += [f"`{peer}`: {trained_as(spec, peer)}'s checkpoints evaluated with "
+                      f"`{inference_flags(spec, peer)}` (its training, not another).", ""]
     columns = ["", f"goals (of {n})", "± std (seeds)", *(f"p{k}" for k in range(1, n + 1)),
                f"p{n} entropy (bits)", "distinct orders", "final loss", "train min (mean)"]
     rows = [["demonstrations", demos["goals"], None, *demos["p"], demos["entropy_bits"], demos["distinct_orders"],
@@ -302,10 +327,11 @@ def main(specs: dict[str, Spec], doc: str) -> None:
     spec = specs[args.setting]
     budget = harness.resolve_mode(args, spec.modes)
     peers = args.peers or list(spec.peers)
-    unknown = [p for p in peers if p not in spec.peers and p not in spec.ablations]
+    known = [*spec.peers, *spec.ablations, *spec.inference_ablations]
+    unknown = [p for p in peers if p not in known]
     if unknown:
         raise SystemExit(f"--peers: {unknown} are not peers of {spec.name} ({list(spec.peers)}) nor its "
-                         f"ablations ({list(spec.ablations)})")
+                         f"ablations ({[*spec.ablations, *spec.inference_ablations]})")
     seeds = args.only_seeds if args.only_seeds is not None else list(range(budget.seeds))
     recipe = {**spec.recipe, "episodes_per_task": budget.demos, "episode_length": spec.episode_length}
     data, expert = harness.record(recipe,
@@ -320,7 +346,7 @@ def main(specs: dict[str, Spec], doc: str) -> None:
     for peer in peers:
         for seed in seeds:
             if args.evaluate_saved:
-                out = work / f"{peer}_seed{seed}"
+                out = run_dir(spec, peer, seed, work)
                 if (out / "checkpoints" / "last").is_dir():
                     curve(spec, peer, out, budget, spe)
                 continue

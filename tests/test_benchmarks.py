@@ -142,6 +142,17 @@ def test_kitchen_benchmark_smoke(tmp_path):
     subprocess.run([sys.executable, str(BENCHMARKS / "kitchen.py"), *args, "--results-dir", str(tmp_path)],
                    check=True, capture_output=True, timeout=900)
     assert [p.stat().st_mtime_ns for p in evaluations] == stamps
+    # An inference ablation evaluates quest's own checkpoints replanning after 8 actions: it trains nothing.
+    subprocess.run([sys.executable, str(BENCHMARKS / "kitchen.py"), *args, "--peers", "quest_replan8",
+                    "--results-dir", str(tmp_path)], check=True, capture_output=True, timeout=900)
+    ablated = json.loads((tmp_path / "kitchen_state_quest_replan8.json").read_text())["results"]["quest_replan8"]["0"]
+    assert list(ablated["curve"]) == ["2.0"] and ablated["train"] == data["results"]["quest"]["0"]["train"]
+    assert not (tmp_path / "work" / "kitchen_state_quick" / "quest_replan8_seed0").exists()
+    run = checkpoint.parents[2]  # <run>/checkpoints/last/pretrained_model: quest's run
+    assert [p.name for p in run.glob("checkpoints/0*/*_quest_replan8.json")] == \
+        ["kitchen_state_eval_1x10_seed1000_quest_replan8.json"]  # beside its own evaluation, not over it
+    assert "quest's checkpoints evaluated with `--policy.n_action_steps=8`" in \
+        (tmp_path / "kitchen_state_quest_replan8.md").read_text()
 
 
 def test_vqbet_goal_metrics_cap_the_count_at_the_demonstrations_goals():
@@ -186,6 +197,19 @@ def test_the_quickstart_benchmark_reads_the_scripts_own_defaults_and_stage_times
     assert quickstart.stage_times(printed)["demo"] in (1, 2)  # bash's SECONDS counts whole seconds
     for name in ("generate", "train", "eval"):  # the stages the results row reads
         assert f"stage {name} " in quickstart.SCRIPT.read_text()
+
+
+def test_an_inference_ablation_evaluates_the_run_of_the_peer_it_names():
+    sys.path.insert(0, str(BENCHMARKS))
+    import kitchen
+    from suite import base_peer, peer_args, run_dir, steps, trained_as
+
+    spec, budget = kitchen.SPECS["kitchen_state"], kitchen.MODES["quick"]
+    assert trained_as(spec, "quest_offset_replan8") == "quest_offset" and trained_as(spec, "quest") == "quest"
+    assert base_peer(spec, "quest_offset_replan8") == base_peer(spec, "quest_offset") == "quest"
+    assert run_dir(spec, "quest_offset_replan8", 0, Path("w")) == Path("w/quest_offset_seed0")
+    assert steps(spec, "quest_offset_replan8", budget, 10) == steps(spec, "quest", budget, 10)
+    assert "--policy.offset_head=true" in peer_args(spec, trained_as(spec, "quest_offset_replan8"), 7)
 
 
 def test_a_few_shot_variant_runs_for_the_peer_it_names_only():
