@@ -8,6 +8,9 @@ file or an edited one cannot leave an old figure in the docs.
     .venv/bin/python benchmarks/results_table.py            # rewrite both tables
     .venv/bin/python benchmarks/results_table.py --check    # exit 1 if either is stale
 
+It also writes the topic pages' tables of every run of a spec (RUN_TABLES: each Kitchen and Ant results file,
+ablations included, between `<!-- runs-table:<spec>:start/end -->`), so that no ablation's figure is copied either.
+
 Each row names its source files and how a cell is read from them (ROWS, below). Where several files measure the
 same thing, the row takes the one the write-up calls the headline and its footnote names the other runs. The
 paper column is the papers' own tables (QueST: Mete et al. 2024; VQ-BeT: Lee et al. 2024), not a results file.
@@ -311,12 +314,43 @@ def table(results_dir: Path) -> str:
                       "none."]) + "\n"
 
 
-def replaced(path: Path, text: str, generated: str) -> str:
+# Topic pages' tables of every run of a benchmarks/suite.py spec, ablations included: page -> the specs' stems.
+RUN_TABLES = {Path("docs/benchmarks/kitchen_ant.md"): ("kitchen_state", "ant")}
+
+
+def runs_table(results_dir: Path, stem: str) -> str:
+    """Every run of a suite spec (`<stem>.json`, then its ablations' `<stem>_<ablation>.json`): the tasks or goals
+    completed at each evaluated epoch, the mean over the seeds trained."""
+    files = [results_dir / f"{stem}.json", *sorted(results_dir.glob(f"{stem}_*.json"))]
+    loaded = [(path.name, json.loads(path.read_text())) for path in files]
+    runs = [(name, data["meta"], peer, seeds) for name, data in loaded for peer, seeds in data["results"].items()]
+    epochs = sorted({float(e) for *_, seeds in runs for run in seeds.values() for e in run["curve"]})
+    lines = ["| run | results file | demos, epochs | seeds | " + " | ".join(f"{e:g} epochs" for e in epochs)
+             + " | p1 (last) | train min (mean) |", "|---" * (len(epochs) + 6) + "|"]
+    for name, meta, peer, seeds in runs:
+        def at(epoch: float) -> str:
+            values = [run["curve"][key]["goals"] for run in seeds.values() for key in run["curve"]
+                      if float(key) == epoch]
+            return f"{statistics.mean(values):.2f}" if values else NONE
+        p1 = statistics.mean(run["metrics"]["p"][0] for run in seeds.values())
+        minutes = statistics.mean(run["train"]["wall_s"] for run in seeds.values()) / 60
+        lines.append(f"| {peer} | `{name}` | {meta['demos']}, {meta['epochs']} | {', '.join(seeds)} | "
+                     + " | ".join(at(e) for e in epochs)
+                     + f" | {p1:.2f} | {minutes:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def markers(name: str) -> tuple[str, str]:
+    return f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+
+
+def replaced(path: Path, text: str, generated: str, start_marker: str = START, end_marker: str = END) -> str:
     """`text` with what lies between the markers replaced by `generated`; refused, naming the file, without them."""
-    start, end = text.find(START + "\n"), text.find(END)
+    start, end = text.find(start_marker + "\n"), text.find(end_marker)
     if start < 0 or end < 0 or end < start:
-        raise SystemExit(f"{path}: needs the marker lines {START} and {END} (in that order) around the results table")
-    return text[:start + len(START) + 1] + generated + text[end:]
+        raise SystemExit(f"{path}: needs the marker lines {start_marker} and {end_marker} (in that order) around "
+                         "its generated table")
+    return text[:start + len(start_marker) + 1] + generated + text[end:]
 
 
 def main() -> None:
@@ -325,19 +359,26 @@ def main() -> None:
     parser.add_argument("--results-dir", type=Path, default=ROOT / "benchmarks" / "results")
     parser.add_argument("--benchmarks-md", type=Path, default=ROOT / "BENCHMARKS.md")
     parser.add_argument("--readme", type=Path, default=ROOT / "README.md")
+    parser.add_argument("--docs-root", type=Path, default=ROOT, help="where the topic pages' paths start")
     args = parser.parse_args()
     generated = table(args.results_dir)
+    pages = {args.benchmarks_md: [(generated, START, END)], args.readme: [(generated, START, END)]}
+    for page, stems in RUN_TABLES.items():
+        pages[args.docs_root / page] = [(runs_table(args.results_dir, stem), *markers(f"runs-table:{stem}"))
+                                        for stem in stems]
     stale = []
-    for path in (args.benchmarks_md, args.readme):
+    for path, tables in pages.items():
         text = path.read_text()
-        new = replaced(path, text, generated)
+        new = text
+        for table_text, start, end in tables:
+            new = replaced(path, new, table_text, start, end)
         if new == text:
             continue
         if args.check:
             stale.append(path)
         else:
             path.write_text(new)
-            print(f"wrote the results table into {path}")
+            print(f"wrote the generated tables into {path}")
     if stale:
         sys.exit("results table out of date in " + ", ".join(map(str, stale))
                  + ": run `python benchmarks/results_table.py`")

@@ -28,8 +28,11 @@ def test_editing_a_results_file_changes_the_table(tmp_path: Path):
     docs = {name: tmp_path / name for name in ("BENCHMARKS.md", "README.md")}
     for name, path in docs.items():
         shutil.copy(ROOT / name, path)
+    runs_page = tmp_path / "docs" / "benchmarks" / "kitchen_ant.md"
+    runs_page.parent.mkdir(parents=True)
+    shutil.copy(ROOT / "docs" / "benchmarks" / "kitchen_ant.md", runs_page)
     paths = ["--results-dir", str(results), "--benchmarks-md", str(docs["BENCHMARKS.md"]),
-             "--readme", str(docs["README.md"])]
+             "--readme", str(docs["README.md"]), "--docs-root", str(tmp_path)]
     assert run("--check", *paths).returncode == 0
 
     kitchen = results / "kitchen_state.json"
@@ -47,6 +50,13 @@ def test_editing_a_results_file_changes_the_table(tmp_path: Path):
     assert before[:before.index(start)] == after[:after.index(start)]  # outside the markers: untouched
     assert before[before.index(end):] == after[after.index(end):]
     assert run("--check", *paths).returncode == 0
+
+    # A new ablation's results file is a new row of the topic page's table of every run.
+    shutil.copy(results / "kitchen_state_quest_replan8.json", results / "kitchen_state_quest_replan8_again.json")
+    stale = run("--check", *paths)
+    assert stale.returncode != 0 and str(runs_page) in stale.stderr and str(docs["README.md"]) not in stale.stderr
+    assert run(*paths).returncode == 0
+    assert "| quest_replan8 | `kitchen_state_quest_replan8_again.json` |" in runs_page.read_text()
 
 
 def test_a_missing_marker_is_refused_naming_the_file(tmp_path: Path):
