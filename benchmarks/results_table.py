@@ -235,27 +235,40 @@ def quickstart(files: list[dict]) -> Cells:
                f"{stages}), peak memory {result['peak_rss_gb']:.2f} GB.")
 
 
-def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str) -> Callable[[list[dict]], Cells]:
+def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
+              stand_ins: dict[str, tuple[str, str]] | None = None) -> Callable[[list[dict]], Cells]:
     """A benchmarks/suite.py results file (Kitchen, Ant): the `unit` (tasks, goals) completed of 4 at the last
     checkpoint, the mean over the seeds trained; `what` says what was recorded and observed (`paper_demos`: None
-    where the paper does not say how many)."""
+    where the paper does not say how many). `stand_ins`: column -> (an ablation, what it changes) for a column
+    whose peer the first file lacks (quest_offset: an ablation of quest; a peer too slow to run as preset), read
+    from the row's further files (that ablation's own results, at the same budget)."""
     def read(files: list[dict]) -> Cells:
-        (data,) = files
+        data, *ablations = files
         meta, summary = data["meta"], data["summary"]
+        found = {peer: (f, runs) for f in ablations for peer, runs in f["summary"].items()}
 
-        def goals(peer: str) -> str:
-            return f"{summary[peer]['goals']:.2f}" if peer in summary else NONE
+        def goals(column: str) -> str:
+            if column in summary:
+                return f"{summary[column]['goals']:.2f}"
+            if column in (stand_ins or {}) and stand_ins[column][0] in found:
+                ablation, change = stand_ins[column]
+                return f"{found[ablation][1]['goals']:.2f} ({change})"
+            return NONE
 
         lerobot = [peer for peer in ("diffusion", "act") if peer in summary]
         best = max(lerobot, key=lambda peer: summary[peer]["goals"], default=None)
-        missing = [peer for peer in ("quest", "quest_vqbet", "diffusion", "act") if peer not in summary]
+        cells = {column: goals(column) for column in ("quest", "quest_offset", "quest_vqbet")}
+        measured = {column for column, cell in cells.items() if cell != NONE} | set(lerobot)
+        missing = [peer for peer in ("quest", "quest_vqbet", "diffusion", "act") if peer not in measured]
+        used = [f"{column}: `{found[ablation][0]['meta']['spec']}_{ablation}.json`, the `{ablation}` ablation"
+                for column, (ablation, _) in (stand_ins or {}).items() if column not in summary and ablation in found]
         return Cells(
-            quest=goals("quest"), quest_vqbet=goals("quest_vqbet"),
-            peer=f"{best} {summary[best]['goals']:.2f}" if best else NONE,
+            **cells, peer=f"{best} {summary[best]['goals']:.2f}" if best else NONE,
             budget=f"{meta['epochs']} of {paper_epochs:,} epochs, {meta['demos']}"
                    + (f" of {paper_demos} demos" if paper_demos else " demos"),
             seeds=f"{len(meta['trained_seeds'])} × {meta['episodes']}",
             note=f"`{meta['spec']}.json`: expected {unit} completed of 4, {what}."
+                 + (f" {'; '.join(used)}, at the same budget and evaluation episodes." if used else "")
                  + (f" Not run yet: {', '.join(missing)}." if missing else ""))
     return read
 
@@ -282,9 +295,10 @@ ROWS = (
     Row("[Kitchen, state](docs/benchmarks/kitchen_ant.md) (tasks of 4)", ("kitchen_state.json",),
         multigoal("tasks", 1000, "566", "our expert's demonstrations (the paper: 566 human ones), the 30 joint "
                   "positions split robot / objects"), "3.66 (VQ-BeT, Table 2)"),
-    Row("[Multimodal Ant](docs/benchmarks/kitchen_ant.md) (goals of 4)", ("ant.json",),
+    Row("[Multimodal Ant](docs/benchmarks/kitchen_ant.md) (goals of 4)", ("ant.json", "ant_quest_vqbet_obs10.json"),
         multigoal("goals", 300, None, "our model-predictive expert's demonstrations (the paper does not say how many "
-                  "it trained on), the 29-d state"), "3.22 (VQ-BeT, Table 2)"),
+                  "it trained on), the 29-d state",
+                  {"quest_vqbet": ("quest_vqbet_obs10", "10 frames, not 100")}), "3.22 (VQ-BeT, Table 2)"),
 )
 
 
