@@ -252,7 +252,7 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
                 return f"{summary[column]['goals']:.2f}"
             if column in (stand_ins or {}) and stand_ins[column][0] in found:
                 ablation, change = stand_ins[column]
-                return f"{found[ablation][1]['goals']:.2f} ({change})"
+                return f"{found[ablation][1]['goals']:.2f}" + (f" ({change})" if change else "")
             return NONE
 
         lerobot = [peer for peer in ("diffusion", "act") if peer in summary]
@@ -292,9 +292,11 @@ ROWS = (
     Row("[Quickstart](docs/benchmarks/quickstart.md) (%)", ("quickstart.json",), quickstart),
     Row("[Training step, stage 2, batch 64](docs/benchmarks/speed.md)", ("speed.json",), training_step),
     Row("[Replanning `select_action`, batch 1](docs/benchmarks/speed.md)", ("speed.json",), replanning),
-    Row("[Kitchen, state](docs/benchmarks/kitchen_ant.md) (tasks of 4)", ("kitchen_state.json",),
+    Row("[Kitchen, state](docs/benchmarks/kitchen_ant.md) (tasks of 4)", ("kitchen_state.json",
+                                                                           "kitchen_state_quest_offset.json"),
         multigoal("tasks", 1000, "566", "our expert's demonstrations (the paper: 566 human ones), the 30 joint "
-                  "positions split robot / objects"), "3.66 (VQ-BeT, Table 2)"),
+                  "positions split robot / objects", {"quest_offset": ("quest_offset", "")}),
+        "3.66 (VQ-BeT, Table 2)"),
     Row("[Multimodal Ant](docs/benchmarks/kitchen_ant.md) (goals of 4)", ("ant.json", "ant_quest_vqbet_obs10.json"),
         multigoal("goals", 300, None, "our model-predictive expert's demonstrations (the paper does not say how many "
                   "it trained on), the 29-d state",
