@@ -28,7 +28,11 @@ MODES = {"quick": Budget(demos=200, epochs=4, tokenizer_epochs=1, batch_size=64,
                          record_workers=2)}
 # The paper's window of 100 frames makes a prior update ~3.7 s on one CPU core (a 6-layer GPT over 110 tokens, and
 # 100 frames loaded a sample): quest_vqbet seeing the last 10, as on Kitchen, is what this CPU can train.
-ABLATIONS = {"quest_vqbet_obs10": ("quest_vqbet", ("--policy.n_obs_steps=10",)), **QUEST_OFFSET}
+# With it, the prior's learning rate 10x the paper's (as Kitchen's quest_vqbet_lr10x: the paper's 5.5e-5 is for 300
+# epochs at batch 2048).
+OBS10 = ("--policy.n_obs_steps=10",)
+ABLATIONS = {"quest_vqbet_obs10": ("quest_vqbet", OBS10),
+             "quest_vqbet_obs10_lr10x": ("quest_vqbet", (*OBS10, "--policy.optimizer_lr=5.5e-4")), **QUEST_OFFSET}
 
 
 def goal_flags(columns: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
