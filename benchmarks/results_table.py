@@ -236,12 +236,14 @@ def quickstart(files: list[dict]) -> Cells:
 
 
 def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
-              stand_ins: dict[str, tuple[str, str]] | None = None) -> Callable[[list[dict]], Cells]:
+              stand_ins: dict[str, tuple[str, str]] | None = None,
+              mentions: dict[str, str] | None = None) -> Callable[[list[dict]], Cells]:
     """A benchmarks/suite.py results file (Kitchen, Ant): the `unit` (tasks, goals) completed of 4 at the last
     checkpoint, the mean over the seeds trained; `what` says what was recorded and observed (`paper_demos`: None
     where the paper does not say how many). `stand_ins`: column -> (an ablation, what it changes) for a column
     whose peer the first file lacks (quest_offset: an ablation of quest; a peer too slow to run as preset), read
-    from the row's further files (that ablation's own results, at the same budget)."""
+    from the row's further files (that ablation's own results, at the same budget). `mentions`: ablations (-> what
+    they change) whose results the footnote gives beside the presets', read from those files too."""
     def read(files: list[dict]) -> Cells:
         data, *ablations = files
         meta, summary = data["meta"], data["summary"]
@@ -262,6 +264,8 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
         missing = [peer for peer in ("quest", "quest_vqbet", "diffusion", "act") if peer not in measured]
         used = [f"{column}: `{found[ablation][0]['meta']['spec']}_{ablation}.json`, the `{ablation}` ablation"
                 for column, (ablation, _) in (stand_ins or {}).items() if column not in summary and ablation in found]
+        mentioned = [f"`{ablation}` ({change}) {found[ablation][1]['goals']:.2f}"
+                     for ablation, change in (mentions or {}).items() if ablation in found]
         return Cells(
             **cells, peer=f"{best} {summary[best]['goals']:.2f}" if best else NONE,
             budget=f"{meta['epochs']} of {paper_epochs:,} epochs, {meta['demos']}"
@@ -269,6 +273,8 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
             seeds=f"{len(meta['trained_seeds'])} × {meta['episodes']}",
             note=f"`{meta['spec']}.json`: expected {unit} completed of 4, {what}."
                  + (f" {'; '.join(used)}, at the same budget and evaluation episodes." if used else "")
+                 + (f" Ablations at the same budget ([every run](docs/benchmarks/kitchen_ant.md#every-run)): "
+                    f"{', '.join(mentioned)}." if mentioned else "")
                  + (f" Not run yet: {', '.join(missing)}." if missing else ""))
     return read
 
@@ -292,10 +298,13 @@ ROWS = (
     Row("[Quickstart](docs/benchmarks/quickstart.md) (%)", ("quickstart.json",), quickstart),
     Row("[Training step, stage 2, batch 64](docs/benchmarks/speed.md)", ("speed.json",), training_step),
     Row("[Replanning `select_action`, batch 1](docs/benchmarks/speed.md)", ("speed.json",), replanning),
-    Row("[Kitchen, state](docs/benchmarks/kitchen_ant.md) (tasks of 4)", ("kitchen_state.json",
-                                                                           "kitchen_state_quest_offset.json"),
+    Row("[Kitchen, state](docs/benchmarks/kitchen_ant.md) (tasks of 4)",
+        ("kitchen_state.json", "kitchen_state_quest_offset.json", "kitchen_state_quest_vqbet_lr10x.json",
+         "kitchen_state_quest_offset_replan16.json"),
         multigoal("tasks", 1000, "566", "our expert's demonstrations (the paper: 566 human ones), the 30 joint "
-                  "positions split robot / objects", {"quest_offset": ("quest_offset", "")}),
+                  "positions split robot / objects", {"quest_offset": ("quest_offset", "")},
+                  {"quest_vqbet_lr10x": "the prior's learning rate 10x the paper's",
+                   "quest_offset_replan16": "replanning after 16 actions, not 4"}),
         "3.66 (VQ-BeT, Table 2)"),
     Row("[Multimodal Ant](docs/benchmarks/kitchen_ant.md) (goals of 4)", ("ant.json", "ant_quest_vqbet_obs10.json"),
         multigoal("goals", 300, None, "our model-predictive expert's demonstrations (the paper does not say how many "
