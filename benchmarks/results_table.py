@@ -249,12 +249,15 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
         meta, summary = data["meta"], data["summary"]
         found = {peer: (f, runs) for f in ablations for peer, runs in f["summary"].items()}
 
+        def shown(agg: dict) -> str:  # suite.aggregate's mean, ± the std over seeds where there are several
+            return f"{agg['goals']:.2f}" + (f" ± {agg['goals_std']:.2f}" if agg["goals_std"] is not None else "")
+
         def goals(column: str) -> str:
             if column in summary:
-                return f"{summary[column]['goals']:.2f}"
+                return shown(summary[column])
             if column in (stand_ins or {}) and stand_ins[column][0] in found:
                 ablation, change = stand_ins[column]
-                return f"{found[ablation][1]['goals']:.2f}" + (f" ({change})" if change else "")
+                return shown(found[ablation][1]) + (f" ({change})" if change else "")
             return NONE
 
         lerobot = [peer for peer in ("diffusion", "act") if peer in summary]
@@ -264,14 +267,15 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
         missing = [peer for peer in ("quest", "quest_vqbet", "diffusion", "act") if peer not in measured]
         used = [f"{column}: `{found[ablation][0]['meta']['spec']}_{ablation}.json`, the `{ablation}` ablation"
                 for column, (ablation, _) in (stand_ins or {}).items() if column not in summary and ablation in found]
-        mentioned = [f"`{ablation}` ({change}) {found[ablation][1]['goals']:.2f}"
+        mentioned = [f"`{ablation}` ({change}) {shown(found[ablation][1])}"
                      for ablation, change in (mentions or {}).items() if ablation in found]
         return Cells(
             **cells, peer=f"{best} {summary[best]['goals']:.2f}" if best else NONE,
             budget=f"{meta['epochs']} of {paper_epochs:,} epochs, {meta['demos']}"
                    + (f" of {paper_demos} demos" if paper_demos else " demos"),
             seeds=f"{len(meta['trained_seeds'])} × {meta['episodes']}",
-            note=f"`{meta['spec']}.json`: expected {unit} completed of 4, {what}."
+            note=f"`{meta['spec']}.json`: expected {unit} completed of 4, {what}; mean ± std over the seeds a file "
+                 "trained (the seeds column: the presets')."
                  + (f" {'; '.join(used)}, at the same budget and evaluation episodes." if used else "")
                  + (f" Ablations at the same budget ([every run](docs/benchmarks/kitchen_ant.md#every-run)): "
                     f"{', '.join(mentioned)}." if mentioned else "")
