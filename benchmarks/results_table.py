@@ -311,10 +311,11 @@ ROWS = (
                    "quest_offset_replan16": "replanning after 16 actions, not 4"}),
         "3.66 (VQ-BeT, Table 2)"),
     Row("[Multimodal Ant](docs/benchmarks/kitchen_ant.md) (goals of 4)",
-        ("ant.json", "ant_quest_vqbet_obs10.json", "ant_quest_offset.json"),
+        ("ant.json", "ant_quest_vqbet_obs10.json", "ant_quest_offset.json", "ant_quest_vqbet_obs10_lr10x.json"),
         multigoal("goals", 300, None, "our model-predictive expert's demonstrations (the paper does not say how many "
                   "it trained on), the 29-d state",
-                  {"quest_vqbet": ("quest_vqbet_obs10", "10 frames, not 100"), "quest_offset": ("quest_offset", "")}),
+                  {"quest_vqbet": ("quest_vqbet_obs10", "10 frames, not 100"), "quest_offset": ("quest_offset", "")},
+                  {"quest_vqbet_obs10_lr10x": "10 frames and the prior's learning rate 10x the paper's"}),
         "3.22 (VQ-BeT, Table 2)"),
 )
 
