@@ -21,7 +21,7 @@ from pathlib import Path
 
 import harness
 
-from lerobot_quest.envs.common import success_per_task
+from lerobot_quest.envs.common import episodes_per_task, success_per_task
 from lerobot_quest.envs.metaworld import MetaWorldStateEnvConfig
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "quickstart.sh"
@@ -90,7 +90,7 @@ def main() -> None:
     tasks = MetaWorldStateEnvConfig(task=settings["TASKS"]).tasks  # eval_info.json numbers them in this order
     stages = stage_times(output)
     result = {"success_pc": success_per_task(info, tasks),
-              "episodes": {tasks[entry["task_id"]]: len(entry["metrics"]["successes"]) for entry in info["per_task"]},
+              "episodes": episodes_per_task(info, tasks),
               "overall_pc": info["overall"]["pc_success"], "wall_s": wall, "stage_s": stages,
               "peak_rss_gb": peak_gb, "frames": harness.dataset_frames(args.work_dir / "data"),
               "train_steps_per_s": int(settings["STEPS"]) / stages["train"]}

@@ -27,11 +27,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-START = "<!-- results-table:start -->"
-END = "<!-- results-table:end -->"
 COLUMNS = ("quest", "quest_offset (+ offset head)", "quest_vqbet", "LeRobot's best peer", "paper",
            "budget vs the paper's", "seeds × episodes", "checkout")
 NONE = "–"
+
+
+def markers(name: str) -> tuple[str, str]:
+    """The marker lines a generated table sits between."""
+    return f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+
+
+START, END = markers("results-table")
 
 
 @dataclass(frozen=True)
@@ -244,6 +250,8 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
     whose peer the first file lacks (quest_offset: an ablation of quest; a peer too slow to run as preset), read
     from the row's further files (that ablation's own results, at the same budget). `mentions`: ablations (-> what
     they change) whose results the footnote gives beside the presets', read from those files too."""
+    stand_ins, mentions = stand_ins or {}, mentions or {}
+
     def read(files: list[dict]) -> Cells:
         data, *ablations = files
         meta, summary = data["meta"], data["summary"]
@@ -255,7 +263,7 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
         def goals(column: str) -> str:
             if column in summary:
                 return shown(summary[column])
-            if column in (stand_ins or {}) and stand_ins[column][0] in found:
+            if column in stand_ins and stand_ins[column][0] in found:
                 ablation, change = stand_ins[column]
                 return shown(found[ablation][1]) + (f" ({change})" if change else "")
             return NONE
@@ -266,9 +274,9 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
         measured = {column for column, cell in cells.items() if cell != NONE} | set(lerobot)
         missing = [peer for peer in ("quest", "quest_vqbet", "diffusion", "act") if peer not in measured]
         used = [f"{column}: `{found[ablation][0]['meta']['spec']}_{ablation}.json`, the `{ablation}` ablation"
-                for column, (ablation, _) in (stand_ins or {}).items() if column not in summary and ablation in found]
+                for column, (ablation, _) in stand_ins.items() if column not in summary and ablation in found]
         mentioned = [f"`{ablation}` ({change}) {shown(found[ablation][1])}"
-                     for ablation, change in (mentions or {}).items() if ablation in found]
+                     for ablation, change in mentions.items() if ablation in found]
         return Cells(
             **cells, peer=f"{best} {summary[best]['goals']:.2f}" if best else NONE,
             budget=f"{meta['epochs']} of {paper_epochs:,} epochs, {meta['demos']}"
@@ -370,10 +378,6 @@ def runs_table(results_dir: Path, stem: str) -> str:
                      + " | ".join(at(e) for e in epochs)
                      + f" | {p1:.2f} | {minutes:.0f} |")
     return "\n".join(lines) + "\n"
-
-
-def markers(name: str) -> tuple[str, str]:
-    return f"<!-- {name}:start -->", f"<!-- {name}:end -->"
 
 
 def replaced(path: Path, text: str, generated: str, start_marker: str = START, end_marker: str = END) -> str:

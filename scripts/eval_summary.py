@@ -10,14 +10,14 @@ import json
 import sys
 from pathlib import Path
 
-from lerobot_quest.envs.common import success_per_task
+from lerobot_quest.envs.common import episodes_per_task, success_per_task
 from lerobot_quest.envs.metaworld import MetaWorldStateEnvConfig
 
 
 def main(eval_info: Path, env_task: str) -> None:
     info = json.loads(Path(eval_info).read_text())
     tasks = MetaWorldStateEnvConfig(task=env_task).tasks  # the env's own parsing of --env.task
-    episodes = {tasks[entry["task_id"]]: len(entry["metrics"]["successes"]) for entry in info["per_task"]}
+    episodes = episodes_per_task(info, tasks)
     print("\nQueST on MetaWorld (state), success rate per task:")
     for task, rate in success_per_task(info, tasks).items():
         print(f"  {task}: {rate:5.1f} % of {episodes[task]} episodes")

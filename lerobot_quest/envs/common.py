@@ -86,3 +86,8 @@ def success_per_task(info: dict, task_names: list[str]) -> dict[str, float]:
         successes = entry["metrics"]["successes"]
         rates[task_names[entry["task_id"]]] = 100.0 * sum(successes) / len(successes)
     return rates
+
+
+def episodes_per_task(info: dict, task_names: list[str]) -> dict[str, int]:
+    """How many episodes of each task that `eval_info.json` holds, named as `success_per_task` names them."""
+    return {task_names[entry["task_id"]]: len(entry["metrics"]["successes"]) for entry in info["per_task"]}
