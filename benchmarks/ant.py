@@ -14,8 +14,8 @@ Writes benchmarks/results/ant[_<mode>].{md,json,png} and <name>_curve.png (bench
 from __future__ import annotations
 
 import numpy as np
-from kitchen import ACT, DIFFUSION, PRESETS, QUEST_OFFSET, REPLAN
-from suite import Budget, Spec, main
+from kitchen import ACT, DIFFUSION, PAPER_SOURCE, PRESETS, QUEST_OFFSET, REPLAN
+from suite import Budget, MultiGoal, Spec, main
 
 from lerobot_quest.envs.ant import ANT_EPISODE_LENGTH, ANT_GOALS, AntMultimodalEnvConfig
 
@@ -44,7 +44,7 @@ def goal_flags(columns: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
 SPECS = {"ant": Spec(name="ant", title="Multimodal Ant", recipe={"env": "ant_multimodal", "seed": 0},
                      episode_length=ANT_EPISODE_LENGTH,
                      env=lambda length: AntMultimodalEnvConfig(episode_length=length), peers=PEERS, modes=MODES,
-                     goals=goal_flags, n_goals=4, n_orders_from=4,
+                     metrics=MultiGoal(goal_flags, n_goals=4, n_orders_from=4), paper_source=PAPER_SOURCE,
                      # VQ-BeT paper Table 2 (unconditional); Table 9: VQ-BeT's p4-entropy 4.20 bits.
                      paper={"VQ-BeT": 3.22, "DiffusionPolicy-T": 2.90, "DiffusionPolicy-C": 3.12, "BeT": 2.73},
                      target=2.8, ablations=ABLATIONS, inference_ablations=REPLAN)}

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import harness
 import numpy as np
-from suite import Budget, Spec, main
+from suite import Budget, MultiGoal, Spec, main
 
 from lerobot_quest.data.kitchen import KITCHEN_EPISODE_LENGTH
 from lerobot_quest.envs.kitchen import KITCHEN_SPLIT_STATE, KitchenEnvConfig, joint_positions, task_distances
@@ -43,6 +43,7 @@ MODES = {"quick": Budget(demos=200, epochs=10, tokenizer_epochs=2, batch_size=64
 # VQ-BeT paper Table 2 (unconditional, 566 human demonstrations); Table 9: VQ-BeT's p4-entropy 4.07 (image 3.32) bits.
 PAPER = {"VQ-BeT": 3.66, "DiffusionPolicy-T": 3.44, "DiffusionPolicy-C": 2.62, "BeT": 3.07}
 PAPER_IMAGE = {"VQ-BeT": 2.98, "DiffusionPolicy-T": 3.01, "DiffusionPolicy-C": 3.11, "BeT": 2.48}
+PAPER_SOURCE = "VQ-BeT paper, Table 2 (expected goals of 4, on the released demonstrations)"
 
 
 def task_flags(columns: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -69,8 +70,8 @@ def spec(name: str, obs_type: str, peers: dict, paper: dict, title: str) -> Spec
     return Spec(name=name, title=title, recipe={"env": "kitchen", "obs_type": obs_type, "seed": 0},
                 episode_length=KITCHEN_EPISODE_LENGTH,
                 env=lambda length: KitchenEnvConfig(obs_type=obs_type, episode_length=length),
-                peers=peers, modes=MODES, goals=task_flags, n_goals=4, n_orders_from=7, paper=paper,
-                target=3.0, ablations=ABLATIONS, inference_ablations=REPLAN,
+                peers=peers, modes=MODES, metrics=MultiGoal(task_flags, n_goals=4, n_orders_from=7), paper=paper,
+                paper_source=PAPER_SOURCE, target=3.0, ablations=ABLATIONS, inference_ablations=REPLAN,
                 notes=f"Episodes of {KITCHEN_EPISODE_LENGTH} steps, recording and evaluation alike (the env's "
                       "default 280 would cut 5 % of the expert's 4-task episodes short).")
 

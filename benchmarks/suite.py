@@ -3,12 +3,15 @@ what to read off its episodes. `main(specs)` runs one: it records the demonstrat
 trains every peer from every seed with the real `lerobot-train`, evaluates the curve checkpoints with LeRobot's
 evaluator on the same seeded episodes, and writes `results/<name>.{json,md}`, `<name>.png` and `<name>_curve.png`.
 
-The metrics are VQ-BeT's for its multimodal benchmarks (paper §4.3, Tables 2 and 9): the expected number of the
-demonstrations' tasks (or goals) completed, p1..pn (the fraction of episodes that completed at least k), and the
-pn-entropy of the order they were completed in, per seed, with the mean and standard deviation over seeds; the
-demonstrations' own numbers sit beside them. A kept `--work-dir` reuses the recording, every finished run and
-evaluation, and resumes an interrupted recording or training run, so a benchmark longer than a session runs in
-pieces (`--peers`, `--seeds` and `--evaluate-saved` pick a piece).
+Two metric families, one per kind of benchmark (a spec's `metrics`):
+- `MultiGoal`: VQ-BeT's for its multimodal benchmarks (paper §4.3, Tables 2 and 9): the expected number of the
+  demonstrations' tasks (or goals) completed, p1..pn (the fraction of episodes that completed at least k), and the
+  pn-entropy of the order they were completed in (Kitchen, Ant).
+- `TaskSuccess`: the env's own success per task, in % of the episodes, and its mean over the tasks (LIBERO).
+Both per seed, with the mean and standard deviation over seeds; the demonstrations' own numbers sit beside them. A
+kept `--work-dir` reuses the recording, every finished run and evaluation, and resumes an interrupted recording or
+training run, so a benchmark longer than a session runs in pieces (`--peers`, `--seeds` and `--evaluate-saved`
+pick a piece).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import math
 import statistics
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import ClassVar
 from pathlib import Path
 
 import harness
@@ -36,11 +40,11 @@ OURS = TWO_STAGE
 class Budget:
     """A benchmark mode: every number can be overridden on the command line (`--epochs 10`)."""
 
-    demos: int
+    demos: int  # demonstrations (a multitask spec: per task)
     epochs: int  # every peer's, the two-stage peers' tokenizer epochs included
     tokenizer_epochs: int
     batch_size: int
-    episodes: int  # evaluation episodes per checkpoint, from seeds EVAL_SEED, EVAL_SEED + 1, ...
+    episodes: int  # evaluation episodes per checkpoint (per task), from seeds EVAL_SEED, EVAL_SEED + 1, ...
     curve_every: int  # epochs between evaluated checkpoints (0: the last only)
     seeds: int = 3  # lerobot-train seeds 0, 1, ... per peer
     eval_batch: int = 10
@@ -50,9 +54,189 @@ class Budget:
     eval_length: int = 0  # steps of an evaluation episode (0: the recording's; less only for a smoke test)
 
 
+def _loaded_columns(root: Path) -> dict[str, np.ndarray]:
+    """A recorded dataset's non-image columns as numpy arrays, by key."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    data = LeRobotDataset(f"local/{root.name}", root=root).hf_dataset.with_format("numpy")
+    return {key: np.asarray(data[key]) for key in data.column_names if not key.startswith("observation.image")}
+
+
+def _lengths(index: np.ndarray) -> dict[str, float]:
+    lengths = np.unique(index, return_counts=True)[1]
+    return {"mean": float(lengths.mean()), "p90": float(np.percentile(lengths, 90)), "max": int(lengths.max())}
+
+
 # Goal flags from the episode columns (observation features as numpy arrays, by key): (flags (T, n), distances
 # (T, n): how far each goal is from being reached, for the one an episode's last step reaches).
 GoalReader = Callable[[dict[str, np.ndarray]], tuple[np.ndarray, np.ndarray]]
+
+
+def goal_metrics(orders: list[list[int]], counts: list[int], n_goals: int) -> dict:
+    """VQ-BeT's numbers over episodes: expected goals (of n_goals), p1..pn and the pn-entropy of the orders."""
+    capped = [min(count, n_goals) for count in counts]
+    return {"goals": statistics.mean(capped), "p": [float(np.mean([c >= k for c in capped]))
+                                                   for k in range(1, n_goals + 1)],
+            "entropy_bits": goal_order_entropy(orders, n_goals),
+            "distinct_orders": len({tuple(o[:n_goals]) for o in orders if len(o) >= n_goals}), "episodes": len(counts)}
+
+
+def mean_std(values: list[float]) -> tuple[float, float | None]:
+    return statistics.mean(values), (statistics.stdev(values) if len(values) > 1 else None)
+
+
+@dataclass(frozen=True)
+class MultiGoal:
+    """VQ-BeT's metrics: how many of the demonstrations' `n_goals` an episode completes, and in which order."""
+
+    goals: GoalReader
+    n_goals: int  # how many goals a demonstration reaches (the metrics count up to it)
+    n_orders_from: int  # ... drawn from how many (Kitchen: 4 of 7 tasks; Ant: the 4 corners)
+    key: ClassVar[str] = "goals"  # a run's headline number
+    episode_data: ClassVar[bool] = True  # the orders are read off every step's observations
+
+    def unit(self) -> str:
+        return f"goals (of {self.n_goals})"
+
+    def orders(self, columns: dict[str, np.ndarray], counts: list[int]) -> list[list[int]]:
+        """The goal orders of the first len(counts) episodes (LeRobot's evaluator rolls whole batches of envs out and
+        reports the first n_episodes)."""
+        kept = columns["episode_index"] < len(counts)
+        columns = {key: value[kept] for key, value in columns.items()}
+        flags, distances = self.goals(columns)
+        return orders_from_flags(flags, columns["episode_index"], counts, distances)
+
+    def of_demonstrations(self, root: Path) -> dict:
+        """The orders the recording's episodes completed their goals in (every kept episode completed all of them),
+        read off the frames as an evaluation's are."""
+        columns = _loaded_columns(root)
+        index, rewards = columns["episode_index"], columns["next.reward"].reshape(-1)
+        counts = [round(float(rewards[index == e].sum())) for e in np.unique(index)]
+        orders = self.orders(columns, counts)  # each episode ends at the step that completes its last goal
+        return {**goal_metrics(orders, counts, self.n_goals), "orders": orders, "steps": _lengths(index)}
+
+    def of_evaluation(self, info: dict) -> dict:
+        columns = {key: value.numpy() for key, value in info["episodes"].items()
+                   if not key.startswith("observation.image")}
+        counts = [round(episode["sum_reward"]) for episode in info["per_episode"]]
+        orders = self.orders(columns, counts)
+        return {**goal_metrics(orders, counts, self.n_goals), "counts": counts, "orders": orders,
+                "eval_s": info["aggregated"]["eval_s"]}
+
+    def aggregate(self, runs: dict[int, dict]) -> dict:
+        """Mean and standard deviation over seeds of a peer's last-checkpoint metrics."""
+        goals, std = mean_std([run["metrics"]["goals"] for run in runs.values()])
+        return {"goals": goals, "goals_std": std, "p": np.mean([run["metrics"]["p"] for run in runs.values()],
+                                                               axis=0).tolist(),
+                "entropy_bits": statistics.mean(run["metrics"]["entropy_bits"] for run in runs.values()),
+                "distinct_orders": statistics.mean(run["metrics"]["distinct_orders"] for run in runs.values()),
+                "seeds": sorted(runs)}
+
+    def describe(self) -> str:
+        n = self.n_goals
+        return (f"Goals: the demonstrations' {n} (more count as {n}); p_k: episodes completing >= k; entropy: of the "
+                f"order of the first {n} over the episodes completing {n} (VQ-BeT's p{n}-entropy).")
+
+    def columns(self) -> list[str]:
+        n = self.n_goals
+        return [self.unit(), "± std (seeds)", *(f"p{k}" for k in range(1, n + 1)), f"p{n} entropy (bits)",
+                "distinct orders"]
+
+    def cells(self, metrics: dict) -> list[object]:
+        return [metrics["goals"], metrics.get("goals_std"), *metrics["p"], metrics["entropy_bits"],
+                metrics["distinct_orders"]]
+
+    def demonstrations_line(self, demos: dict, budget: Budget) -> str:
+        steps, n = demos["steps"], self.n_goals
+        # The most an empirical order distribution of these episodes can hold: each in an order of its own.
+        most = math.log2(min(budget.demos, math.perm(self.n_orders_from, n)))
+        return (f"Demonstrations: the last goal at step {steps['mean']:.0f} on average (90th percentile "
+                f"{steps['p90']:.0f}, max {steps['max']}); their p{n} entropy {demos['entropy_bits']:.2f} bits of the "
+                f"{most:.2f} that {budget.demos} episodes can show ({100 * demos['entropy_bits'] / most:.1f} %).")
+
+    def plot_bars(self, plt, demos: dict, summary: dict, path: Path) -> None:
+        """p1..pn and the order entropy per peer."""
+        fig, (p_ax, h_ax) = plt.subplots(1, 2, figsize=(11, 4))
+        everything = {"demonstrations": demos, **summary}
+        width = 0.8 / len(everything)
+        for i, (name, metrics) in enumerate(everything.items()):
+            p_ax.bar([k + (i - (len(everything) - 1) / 2) * width for k in range(self.n_goals)], metrics["p"],
+                     width, label=name)
+        p_ax.set_xticks(range(self.n_goals), [f"p{k + 1}" for k in range(self.n_goals)])
+        p_ax.set_title(f"completed at least k of {self.n_goals}")
+        p_ax.legend(fontsize=8)
+        h_ax.bar(list(everything), [m["entropy_bits"] for m in everything.values()])
+        h_ax.set_title(f"p{self.n_goals} order entropy (bits)")
+        fig.tight_layout()
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+
+
+@dataclass(frozen=True)
+class TaskSuccess:
+    """The env's own success, per task: % of a task's evaluation episodes that ended in it (LeRobot's
+    `pc_success`), and the mean over the tasks."""
+
+    tasks: dict[int, str]  # the env's task ids (as LeRobot's evaluator reports them) -> the names shown
+    key: ClassVar[str] = "success"
+    episode_data: ClassVar[bool] = False  # eval_policy_all's per-task successes are all it needs
+
+    def unit(self) -> str:
+        return "success (%, mean over tasks)"
+
+    def of_demonstrations(self, root: Path) -> dict:
+        """How many episodes each task has and how long they are (each ends at the env's success)."""
+        columns = _loaded_columns(root)
+        index, task = columns["episode_index"], columns["task_index"].reshape(-1)
+        first = np.unique(index, return_index=True)[1]
+        names = list(self.tasks.values())  # the recording's task indices follow the recipe's task ids
+        per_task = {names[t]: int((task[first] == t).sum()) for t in np.unique(task)}
+        return {"episodes_per_task": per_task, "steps": _lengths(index)}
+
+    def of_evaluation(self, info: dict) -> dict:
+        rates = {self.tasks[entry["task_id"]]: 100.0 * float(np.mean(entry["metrics"]["successes"]))
+                 for entry in info["per_task"]}
+        return {"success": statistics.mean(rates.values()), "per_task": rates,
+                "episodes": {self.tasks[e["task_id"]]: len(e["metrics"]["successes"]) for e in info["per_task"]},
+                "eval_s": info["overall"]["eval_s"]}
+
+    def aggregate(self, runs: dict[int, dict]) -> dict:
+        success, std = mean_std([run["metrics"]["success"] for run in runs.values()])
+        return {"success": success, "success_std": std, "seeds": sorted(runs),
+                "per_task": {name: statistics.mean(run["metrics"]["per_task"][name] for run in runs.values())
+                             for name in self.tasks.values()}}
+
+    def describe(self) -> str:
+        return ("Success: the env's own `is_success` before the episode's last step, in % of a task's episodes "
+                "(LeRobot's pc_success), and the mean over the tasks.")
+
+    def columns(self) -> list[str]:
+        return [self.unit(), "± std (seeds)", *self.tasks.values()]
+
+    def cells(self, metrics: dict) -> list[object]:
+        return [metrics["success"], metrics.get("success_std"), *(metrics["per_task"][n] for n in self.tasks.values())]
+
+    def demonstrations_line(self, demos: dict, budget: Budget) -> str:
+        steps = demos["steps"]
+        per_task = ", ".join(f"{name} {count}" for name, count in demos["episodes_per_task"].items())
+        return (f"Demonstrations (every one ends at the env's success): {per_task}; {steps['mean']:.0f} steps on "
+                f"average (90th percentile {steps['p90']:.0f}, max {steps['max']}).")
+
+    def plot_bars(self, plt, demos: dict, summary: dict, path: Path) -> None:
+        """Success per task per peer."""
+        fig, ax = plt.subplots(figsize=(max(6, 1.2 * len(self.tasks) + 3), 4))
+        names = list(self.tasks.values())
+        width = 0.8 / max(1, len(summary))
+        for i, (peer, metrics) in enumerate(summary.items()):
+            ax.bar([k + (i - (len(summary) - 1) / 2) * width for k in range(len(names))],
+                   [metrics["per_task"][n] for n in names], width, label=peer)
+        ax.set_xticks(range(len(names)), names, fontsize=8)
+        ax.set_ylabel("success (%)")
+        ax.set_ylim(0, 100)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
 
 
 @dataclass(frozen=True)
@@ -64,11 +248,12 @@ class Spec:
     env: Callable[[int], object]  # the evaluation's EnvConfig for an episode length
     peers: dict[str, tuple[str, ...]]  # lerobot-train policy flags of each peer
     modes: dict[str, Budget]
-    goals: GoalReader
-    n_goals: int  # how many goals a demonstration reaches (the metrics count up to it)
-    n_orders_from: int  # ... drawn from how many (Kitchen: 4 of 7 tasks; Ant: the 4 corners)
-    paper: dict[str, float]  # the VQ-BeT paper's expected goals per method, for reference
-    target: float  # quest_vqbet's target in expected goals
+    metrics: MultiGoal | TaskSuccess
+    paper: dict[str, float]  # the papers' numbers per method, for reference ...
+    paper_source: str  # ... and where they come from
+    target: float  # target_peer's target, in the metrics' headline unit
+    target_peer: str = "quest_vqbet"
+    margin: float = 0.5  # ours must beat LeRobot's best peer by this much
     notes: str = ""
     # Variants of a peer that test a hypothesis, run only when `--peers` names them: name -> (the peer, the flags
     # added to its own). A call of ablations alone writes its own results file (<name>_<ablations>).
@@ -94,41 +279,6 @@ def inference_flags(spec: Spec, peer: str) -> str:
     return " ".join(f"--policy.{key}={value}" for key, value in spec.inference_ablations[peer][1].items())
 
 
-def goal_metrics(orders: list[list[int]], counts: list[int], n_goals: int) -> dict:
-    """VQ-BeT's numbers over episodes: expected goals (of n_goals), p1..pn and the pn-entropy of the orders."""
-    capped = [min(count, n_goals) for count in counts]
-    return {"goals": statistics.mean(capped), "p": [float(np.mean([c >= k for c in capped]))
-                                                   for k in range(1, n_goals + 1)],
-            "entropy_bits": goal_order_entropy(orders, n_goals),
-            "distinct_orders": len({tuple(o[:n_goals]) for o in orders if len(o) >= n_goals}), "episodes": len(counts)}
-
-
-def episode_orders(spec: Spec, columns: dict[str, np.ndarray], counts: list[int]) -> list[list[int]]:
-    """The goal orders of the first len(counts) episodes (LeRobot's evaluator rolls whole batches of envs out and
-    reports the first n_episodes)."""
-    kept = columns["episode_index"] < len(counts)
-    columns = {key: value[kept] for key, value in columns.items()}
-    flags, distances = spec.goals(columns)
-    return orders_from_flags(flags, columns["episode_index"], counts, distances)
-
-
-def demonstration_metrics(spec: Spec, root: Path) -> dict:
-    """The recording's own numbers: the orders its episodes completed their goals in (every kept episode completed
-    all of them), read off the frames as an evaluation's are."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-    data = LeRobotDataset(f"local/{root.name}", root=root).hf_dataset.with_format("numpy")
-    columns = {key: np.asarray(data[key]) for key in data.column_names if not key.startswith("observation.image")}
-    index, rewards = columns["episode_index"], columns["next.reward"].reshape(-1)
-    episodes = np.unique(index)
-    counts = [round(float(rewards[index == e].sum())) for e in episodes]
-    orders = episode_orders(spec, columns, counts)
-    lengths = [int((index == e).sum()) for e in episodes]  # each ends at the step that completes its last goal
-    return {**goal_metrics(orders, counts, spec.n_goals), "orders": orders,
-            "steps": {"mean": statistics.mean(lengths), "p90": float(np.percentile(lengths, 90)),
-                      "max": max(lengths)}}
-
-
 def evaluate(spec: Spec, checkpoint: Path, budget: Budget, peer: str) -> dict:
     """LeRobot's evaluation of one checkpoint on the spec's env as `peer` sees it (an inference ablation's settings),
     cached beside it."""
@@ -137,13 +287,8 @@ def evaluate(spec: Spec, checkpoint: Path, budget: Budget, peer: str) -> dict:
 
     def run() -> dict:
         info = harness.evaluate(checkpoint, env, budget.episodes, batch_size=min(budget.eval_batch, budget.episodes),
-                                seed=EVAL_SEED, episode_data=True, policy_overrides=overrides)
-        columns = {key: value.numpy() for key, value in info["episodes"].items()
-                   if not key.startswith("observation.image")}
-        counts = [round(episode["sum_reward"]) for episode in info["per_episode"]]
-        orders = episode_orders(spec, columns, counts)
-        return {**goal_metrics(orders, counts, spec.n_goals), "counts": counts, "orders": orders,
-                "eval_s": info["aggregated"]["eval_s"]}
+                                seed=EVAL_SEED, episode_data=spec.metrics.episode_data, policy_overrides=overrides)
+        return spec.metrics.of_evaluation(info)
 
     name = f"{spec.name}_eval_{budget.episodes}x{env.episode_length}_seed{EVAL_SEED}"
     return harness.cached_json(checkpoint.parent / f"{name}{f'_{peer}' if overrides else ''}.json", run)
@@ -166,9 +311,10 @@ def curve(spec: Spec, peer: str, out: Path, budget: Budget, spe: int) -> dict[fl
     points = {}
     for step, checkpoint in harness.curve_checkpoints(out, budget.curve_every * spe, total).items():
         if step > tokenizer_steps:
-            points[round(step / spe, 2)] = evaluate(spec, checkpoint, budget, peer)
-            print(f"    {peer} {out.name} after {round(step / spe, 2)} epochs: "
-                  f"{points[round(step / spe, 2)]['goals']:.2f} goals", flush=True)
+            epoch = round(step / spe, 2)
+            points[epoch] = evaluate(spec, checkpoint, budget, peer)
+            print(f"    {peer} {out.name} after {epoch} epochs: {points[epoch][spec.metrics.key]:.2f} "
+                  f"{spec.metrics.key}", flush=True)
     return points
 
 
@@ -188,48 +334,40 @@ def run_peer(spec: Spec, peer: str, seed: int, data: Path, work: Path, budget: B
     return {"train": vars(trained), "metrics": points[max(points)], "curve": points}
 
 
-def aggregate(runs: dict[int, dict]) -> dict:
-    """Mean and standard deviation over seeds of a peer's last-checkpoint metrics."""
-    goals = [run["metrics"]["goals"] for run in runs.values()]
-    p = np.mean([run["metrics"]["p"] for run in runs.values()], axis=0).tolist()
-    return {"goals": statistics.mean(goals), "goals_std": statistics.stdev(goals) if len(goals) > 1 else None,
-            "p": p, "entropy_bits": statistics.mean(run["metrics"]["entropy_bits"] for run in runs.values()),
-            "distinct_orders": statistics.mean(run["metrics"]["distinct_orders"] for run in runs.values()),
-            "seeds": sorted(runs)}
-
-
 def targets(spec: Spec, summary: dict) -> list[list[object]]:
-    rows = []
+    key, rows = spec.metrics.key, []
 
     def met(ok: bool) -> str:
         return "yes" if ok else "**no**"
 
+    if spec.target_peer in summary:
+        reached = summary[spec.target_peer][key]
+        rows.append([f"{spec.target_peer} >= {spec.target:g} {spec.metrics.unit()}", f"{reached:.2f}", met(reached >= spec.target)])
     vqbet = summary.get("quest_vqbet")
-    if vqbet:
-        rows.append([f"quest_vqbet >= {spec.target} of {spec.n_goals}", f"{vqbet['goals']:.2f}",
-                     met(vqbet["goals"] >= spec.target)])
     if vqbet and "quest" in summary:
-        bar = vqbet["goals"] - (vqbet["goals_std"] or 0.0)
-        rows.append(["quest >= quest_vqbet - 1 std", f"{summary['quest']['goals']:.2f} vs {bar:.2f}",
-                     met(summary["quest"]["goals"] >= bar)])
-    theirs = [summary[p]["goals"] for p in summary if base_peer(spec, p) not in OURS]
+        bar = vqbet[key] - (vqbet[f"{key}_std"] or 0.0)
+        rows.append(["quest >= quest_vqbet - 1 std", f"{summary['quest'][key]:.2f} vs {bar:.2f}",
+                     met(summary["quest"][key] >= bar)])
+    theirs = [summary[p][key] for p in summary if base_peer(spec, p) not in OURS]
     if theirs:
         for ours in (p for p in OURS if p in summary):
-            rows.append([f"{ours} >= best LeRobot peer + 0.5", f"{summary[ours]['goals']:.2f} vs {max(theirs):.2f}",
-                         met(summary[ours]["goals"] >= max(theirs) + 0.5)])
+            rows.append([f"{ours} >= best LeRobot peer + {spec.margin:g}",
+                         f"{summary[ours][key]:.2f} vs {max(theirs):.2f}",
+                         met(summary[ours][key] >= max(theirs) + spec.margin)])
     return rows
 
 
 def markdown(spec: Spec, meta: dict, budget: Budget, demos: dict, results: dict, summary: dict) -> str:
-    n = spec.n_goals
+    metrics = spec.metrics
+    per_task = " per task" if isinstance(metrics, TaskSuccess) else ""
     lines = [f"# {spec.title}", "", harness.meta_line(meta), "",
-             f"Mode `{meta['mode']}`: {budget.demos} scripted-expert demonstrations ({meta['frames']} frames; "
+             f"Mode `{meta['mode']}`: {budget.demos} scripted-expert demonstrations{per_task} ({meta['frames']} frames; "
              f"{meta['expert']}), {budget.epochs} epochs for every peer at batch {budget.batch_size} "
              f"({budget.tokenizer_epochs} of them on the tokenizer for {', '.join(TWO_STAGE)}), lerobot-train seeds "
-             f"{', '.join(map(str, meta['trained_seeds']))} of the mode's {budget.seeds}; each checkpoint evaluated by LeRobot's evaluator on "
-             f"{budget.episodes} episodes of {budget.eval_length or spec.episode_length} steps (seeds {EVAL_SEED}+). "
-             f"Goals: the demonstrations' {n} (more count as {n}); p_k: episodes completing >= k; entropy: of the order of the first {n} over the episodes completing "
-             f"{n} (VQ-BeT's p{n}-entropy). Mean ± std over seeds. {spec.notes}", ""]
+             f"{', '.join(map(str, meta['trained_seeds']))} of the mode's {budget.seeds}; each checkpoint evaluated by "
+             f"LeRobot's evaluator on {budget.episodes} episodes{per_task} of "
+             f"{budget.eval_length or spec.episode_length} steps (seeds {EVAL_SEED}+). {metrics.describe()} "
+             f"Mean ± std over seeds. {spec.notes}", ""]
     left_out = [peer for peer in spec.peers if peer not in results]
     if left_out:
         lines += [f"Not run in this call: {', '.join(left_out)}.", ""]
@@ -240,30 +378,22 @@ def markdown(spec: Spec, meta: dict, budget: Budget, demos: dict, results: dict,
         elif peer in spec.inference_ablations:
             lines += [f"`{peer}`: {trained_as(spec, peer)}'s checkpoints evaluated with "
                       f"`{inference_flags(spec, peer)}` (its training, not another).", ""]
-    columns = ["", f"goals (of {n})", "± std (seeds)", *(f"p{k}" for k in range(1, n + 1)),
-               f"p{n} entropy (bits)", "distinct orders", "final loss", "train min (mean)"]
-    rows = [["demonstrations", demos["goals"], None, *demos["p"], demos["entropy_bits"], demos["distinct_orders"],
-             None, None]]
+    rows = [["demonstrations", *metrics.cells(demos), None, None]] if metrics.key in demos else []
     for peer, agg in summary.items():
         runs = results[peer].values()
         losses = [r["train"]["final_loss"] for r in runs if r["train"]["final_loss"] is not None]  # none: too short to log
-        rows.append([peer, agg["goals"], agg["goals_std"], *agg["p"], agg["entropy_bits"], agg["distinct_orders"],
-                     statistics.mean(losses) if losses else None,
+        rows.append([peer, *metrics.cells(agg), statistics.mean(losses) if losses else None,
                      statistics.mean(r["train"]["wall_s"] for r in runs) / 60])
-    lines += harness.md_table(columns, rows)
-    steps = demos["steps"]
-    # The most an empirical order distribution of these episodes can hold: each in an order of its own.
-    most = math.log2(min(budget.demos, math.perm(spec.n_orders_from, n)))
-    lines += ["", f"Demonstrations: the last goal at step {steps['mean']:.0f} on average (90th percentile "
-              f"{steps['p90']:.0f}, max {steps['max']}); their p{n} entropy {demos['entropy_bits']:.2f} bits of the "
-              f"{most:.2f} that {budget.demos} episodes can show ({100 * demos['entropy_bits'] / most:.1f} %)."]
-    per_seed = "; ".join(f"{peer} " + ", ".join(f"{r['metrics']['goals']:.2f}" for r in runs.values())
+    lines += harness.md_table(["", *metrics.columns(), "final loss", "train min (mean)"], rows)
+    lines += ["", metrics.demonstrations_line(demos, budget)]
+    per_seed = "; ".join(f"{peer} " + ", ".join(f"{r['metrics'][metrics.key]:.2f}" for r in runs.values())
                          for peer, runs in results.items())
-    lines += ["", f"Per seed (goals at the last checkpoint): {per_seed}.",
-        "", f"VQ-BeT paper, Table 2 (expected goals of {n}, on the released demonstrations): "
-        + ", ".join(f"{k} {v}" for k, v in spec.paper.items()) + ".", "", "## Curves (goals, mean over seeds)", ""]
+    lines += ["", f"Per seed ({metrics.key} at the last checkpoint): {per_seed}.", "",
+              f"{spec.paper_source}: " + ", ".join(f"{k} {v}" for k, v in spec.paper.items()) + ".", "",
+              f"## Curves ({metrics.key}, mean over seeds)", ""]
+
     def mean_at(runs: dict, epoch: float) -> float | None:
-        values = [r["curve"][epoch]["goals"] for r in runs.values() if epoch in r["curve"]]
+        values = [r["curve"][epoch][metrics.key] for r in runs.values() if epoch in r["curve"]]
         return statistics.mean(values) if values else None
 
     epochs = sorted({e for runs in results.values() for r in runs.values() for e in r["curve"]})
@@ -274,31 +404,20 @@ def markdown(spec: Spec, meta: dict, budget: Budget, demos: dict, results: dict,
 
 
 def plot(spec: Spec, demos: dict, results: dict, summary: dict, path: Path) -> None:
-    """`<path>.png`: p1..pn and the order entropy per peer; `<path>_curve.png`: goals against epochs per run."""
+    """`<path>.png`: the metrics' own bars per peer; `<path>_curve.png`: the headline number against epochs per
+    run."""
     plt = pyplot("the benchmark's plots")
-
-    fig, (p_ax, h_ax) = plt.subplots(1, 2, figsize=(11, 4))
-    everything = {"demonstrations": demos, **summary}
-    width = 0.8 / len(everything)
-    for i, (name, metrics) in enumerate(everything.items()):
-        p_ax.bar([k + (i - (len(everything) - 1) / 2) * width for k in range(spec.n_goals)], metrics["p"], width,
-                 label=name)
-    p_ax.set_xticks(range(spec.n_goals), [f"p{k + 1}" for k in range(spec.n_goals)])
-    p_ax.set_title(f"completed at least k of {spec.n_goals}")
-    p_ax.legend(fontsize=8)
-    h_ax.bar(list(everything), [m["entropy_bits"] for m in everything.values()])
-    h_ax.set_title(f"p{spec.n_goals} order entropy (bits)")
-    fig.tight_layout()
-    fig.savefig(path.with_name(f"{path.name}.png"), dpi=120)
-    plt.close(fig)
+    spec.metrics.plot_bars(plt, demos, summary, path.with_name(f"{path.name}.png"))
+    key = spec.metrics.key
     fig, ax = plt.subplots(figsize=(6, 4))
     for peer, runs in results.items():
         for seed, run in runs.items():
-            points = sorted((e, m["goals"]) for e, m in run["curve"].items())
+            points = sorted((e, m[key]) for e, m in run["curve"].items())
             ax.plot(*zip(*points), marker="o", label=f"{peer} seed {seed}")
-    ax.axhline(demos["goals"], linestyle="--", color="grey", label="demonstrations")
+    if key in demos:
+        ax.axhline(demos[key], linestyle="--", color="grey", label="demonstrations")
     ax.set_xlabel("epochs")
-    ax.set_ylabel(f"goals completed (of {spec.n_goals})")
+    ax.set_ylabel(spec.metrics.unit())
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path.with_name(f"{path.name}_curve.png"), dpi=120)
@@ -339,7 +458,7 @@ def main(specs: dict[str, Spec], doc: str) -> None:
     print(f"... recorded {data} ({expert})", flush=True)
     if args.record_only:
         return
-    demos = demonstration_metrics(spec, data)
+    demos = spec.metrics.of_demonstrations(data)
     spe = harness.steps_per_epoch(data, budget.batch_size)
     work = args.work_dir / f"{spec.name}_{args.mode}"
     results: dict[str, dict[int, dict]] = {}
@@ -353,7 +472,7 @@ def main(specs: dict[str, Spec], doc: str) -> None:
             results.setdefault(peer, {})[seed] = run_peer(spec, peer, seed, data, work, budget, spe)
     if args.evaluate_saved:
         return
-    summary = {peer: aggregate(runs) for peer, runs in results.items()}
+    summary = {peer: spec.metrics.aggregate(runs) for peer, runs in results.items()}
     meta = harness.machine_info(mode=args.mode, spec=spec.name, recipe=recipe, eval_seed=EVAL_SEED,
                                 frames=harness.dataset_frames(data), expert=expert, peers=peers, trained_seeds=seeds,
                                 **dataclasses.asdict(budget))

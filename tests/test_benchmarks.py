@@ -159,13 +159,42 @@ def test_vqbet_goal_metrics_cap_the_count_at_the_demonstrations_goals():
     """VQ-BeT's expected goals is the sum of p1..p4 (paper Tables 2 and 9: 1.00 + 0.98 + 0.91 + 0.77 = 3.66); a
     fifth kitchen task counts as the fourth."""
     sys.path.insert(0, str(BENCHMARKS))
-    from suite import aggregate, goal_metrics
+    import kitchen
+    from suite import goal_metrics
 
     metrics = goal_metrics([[0, 1, 2, 3], [1, 0, 2, 3, 5], [0]], [4, 5, 1], 4)
     assert metrics["p"] == [1.0, 2 / 3, 2 / 3, 2 / 3] and metrics["goals"] == pytest.approx(sum(metrics["p"]))
     assert metrics["entropy_bits"] == pytest.approx(1.0) and metrics["distinct_orders"] == 2
     runs = {0: {"metrics": {**metrics, "goals": 3.0}}, 1: {"metrics": {**metrics, "goals": 2.0}}}
-    assert aggregate(runs)["goals"] == 2.5 and aggregate(runs)["goals_std"] == pytest.approx(0.7071, abs=1e-4)
+    aggregated = kitchen.SPECS["kitchen_state"].metrics.aggregate(runs)
+    assert aggregated["goals"] == 2.5 and aggregated["goals_std"] == pytest.approx(0.7071, abs=1e-4)
+
+
+def test_task_success_reads_lerobots_per_task_successes_and_judges_its_targets():
+    """The LIBERO spec's metric: LeRobot's `eval_policy_all` reports each task by its env task id; the success per
+    task is named by the spec, the headline is the mean over the tasks, and the targets compare it with the best
+    LeRobot peer's by the spec's margin (10 points)."""
+    sys.path.insert(0, str(BENCHMARKS))
+    from suite import TaskSuccess, Spec, targets
+
+    metrics = TaskSuccess({3: "task 3", 7: "task 7"})
+    info = {"per_task": [{"task_group": "libero_spatial", "task_id": 7, "metrics": {"successes": [True, False]}},
+                         {"task_group": "libero_spatial", "task_id": 3, "metrics": {"successes": [True, True]}}],
+            "overall": {"eval_s": 12.0}}
+    one = metrics.of_evaluation(info)
+    assert one["per_task"] == {"task 7": 50.0, "task 3": 100.0} and one["success"] == 75.0
+    assert one["episodes"] == {"task 7": 2, "task 3": 2}
+    other = {**one, "success": 65.0, "per_task": {"task 7": 30.0, "task 3": 100.0}}
+    quest = metrics.aggregate({0: {"metrics": one}, 1: {"metrics": other}})
+    assert quest["success"] == 70.0 and quest["success_std"] == pytest.approx(7.0711, abs=1e-4)
+    assert quest["per_task"] == {"task 3": 100.0, "task 7": 40.0}
+    act = metrics.aggregate({0: {"metrics": {**one, "success": 60.0}}})
+    assert act["success_std"] is None
+    spec = Spec(name="s", title="t", recipe={}, episode_length=1, env=lambda n: None, peers={"quest": (), "act": ()},
+                modes={}, metrics=metrics, paper={}, paper_source="", target=80.0, target_peer="quest", margin=10.0)
+    rows = targets(spec, {"quest": quest, "act": act})
+    assert rows == [["quest >= 80 success (%, mean over tasks)", "70.00", "**no**"],
+                    ["quest >= best LeRobot peer + 10", "70.00 vs 60.00", "yes"]]
 
 
 def test_an_ablation_trains_as_its_peer_with_its_flags_and_alone_writes_its_own_results():

@@ -206,3 +206,17 @@ def test_data_loading_benchmark_smoke(release_files, tmp_path):
     # torchcodec's rows too where FFmpeg is installed
     assert {"quest_cpu.yaml, PNG in parquet rows", "quest_cpu.yaml, video, PyAV"} <= set(rows)
     assert all(rows[name]["sample_ms"] > 0 and rows[name]["update_s"] > 0 for name in rows if name != "meta")
+
+
+def test_the_setup_links_the_assets_over_the_empty_folder_a_run_before_it_leaves(tmp_path, monkeypatch):
+    """Building a LIBERO env before `lerobot-quest-libero-setup` leaves hf-libero's asset cache as an empty folder
+    (its download fails offline); the setup replaces that, and still refuses a folder with anything in it."""
+    from lerobot_quest.envs.libero_setup import hf_libero_asset_cache, install_assets
+
+    monkeypatch.setenv("HOME", str(tmp_path))
+    hf_libero_asset_cache().mkdir(parents=True)
+    assert install_assets().is_symlink() and (hf_libero_asset_cache() / "scenes").is_dir()
+    hf_libero_asset_cache().unlink()
+    (hf_libero_asset_cache() / "scenes").mkdir(parents=True)
+    with pytest.raises(FileNotFoundError, match="lacks the asset folders"):
+        install_assets()

@@ -59,6 +59,8 @@ def install_assets() -> Path:
     target = hf_libero_asset_cache()
     if target.is_symlink() and not target.exists():
         target.unlink()  # a link into an environment that is gone
+    elif target.is_dir() and not target.is_symlink() and not any(target.iterdir()):
+        target.rmdir()  # what hf-libero leaves when an env is built before this setup: its download failed
     if target.exists():
         _check_assets(target, "the existing LIBERO asset folder")
         return target
