@@ -291,6 +291,34 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
     return read
 
 
+
+def task_success(paper_demos: int, paper_epochs: int, what: str) -> Callable[[list[dict]], Cells]:
+    """A benchmarks/suite.py results file of TaskSuccess (LIBERO): the success rate, the mean over its tasks, at the
+    last checkpoint, mean ± std over the seeds trained; `what` says what was recorded and observed."""
+    def read(files: list[dict]) -> Cells:
+        (data,) = files
+        meta, summary = data["meta"], data["summary"]
+
+        def shown(peer: str) -> str:
+            agg = summary[peer]
+            return f"{agg['success']:.1f}" + (f" ± {agg['success_std']:.1f}" if agg["success_std"] is not None else "")
+
+        lerobot = [peer for peer in ("diffusion", "act") if peer in summary]
+        best = max(lerobot, key=lambda peer: summary[peer]["success"], default=None)
+        missing = [peer for peer in ("quest", "quest_vqbet", "diffusion", "act") if peer not in summary]
+        per_task = "; ".join(f"{peer} " + ", ".join(f"{task} {rate:.0f}" for task, rate in agg["per_task"].items())
+                             for peer, agg in summary.items())
+        tasks = len(meta["recipe"]["task_ids"])
+        return Cells(
+            **{column: shown(column) if column in summary else NONE for column in ("quest", "quest_vqbet")},
+            peer=f"{best} {shown(best)}" if best else NONE,
+            budget=f"{meta['demos']} of {paper_demos} demos a task, {meta['epochs']} of {paper_epochs} epochs, "
+                   f"{tasks} tasks",
+            seeds=f"{len(meta['trained_seeds'])} × {tasks} tasks × {meta['episodes']}",
+            note=f"`{meta['spec']}.json`: success % (the env's own), the mean over {tasks} tasks, {what}; per task: "
+                 f"{per_task}." + (f" Not run yet: {', '.join(missing)}." if missing else ""))
+    return read
+
 # The rows, in order: (label, source files, how a cell is read, the paper's number).
 ROWS = (
     Row("[ML45 multitask, 45 tasks, state](docs/benchmarks/metaworld.md) (%)",

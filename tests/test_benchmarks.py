@@ -639,3 +639,19 @@ def test_a_run_under_way_is_evaluated_at_the_curve_checkpoints_it_has_finished_s
     (tmp_path / "checkpoints" / "last").symlink_to("000485")
     assert sorted(harness.curve_checkpoints(tmp_path, 194, total=1940)) == [194, 388]
     assert sorted(harness.curve_checkpoints(tmp_path, 194, total=485)) == [194, 388, 485]  # finished
+
+
+def test_the_libero_spec_evaluates_the_tasks_and_camera_size_it_records():
+    """The LIBERO benchmark trains on the generator's recording and evaluates on LeRobot's env: the same tasks, the
+    camera size the generator records at, its episode length, and LIBERO's shipped init states (never recorded)."""
+    sys.path.insert(0, str(BENCHMARKS))
+    import libero_multitask
+
+    from lerobot_quest.data.generate import ENV_DEFAULTS
+
+    spec = libero_multitask.SPECS["libero_spatial"]
+    env = spec.env(spec.episode_length)
+    assert env.task == spec.recipe["suite"] and env.task_ids == spec.recipe["task_ids"] == list(spec.metrics.tasks)
+    assert env.observation_height == env.observation_width == ENV_DEFAULTS["libero"].image_size
+    assert spec.episode_length == ENV_DEFAULTS["libero"].episode_length and env.init_states
+    assert spec.metrics.key == "success" and spec.target_peer == "quest"
