@@ -32,7 +32,7 @@ PEERS = {"quest": (f"--policy=include {PRESETS / 'quest_libero.yaml'}",),
          "act": (*ACT, *CAMERA)}
 # Two trainings share the 2 cores (one each): the loader decodes in the training process (num_workers=0);
 # checkpoints every 2 epochs let a run stopped with the session resume.
-MODES = {"quick": Budget(demos=20, epochs=8, tokenizer_epochs=2, batch_size=32, episodes=10, curve_every=0,
+MODES = {"quick": Budget(demos=20, epochs=6, tokenizer_epochs=2, batch_size=32, episodes=10, curve_every=0,
                          seeds=3, eval_batch=5, save_every=2, record_workers=2, num_workers=0)}
 # QueST paper, Table 10 (LIBERO-90 multitask): the mean of its 90 per-task success rates, in %.
 PAPER = {"QueST": 89.5, "VQ-BeT": 80.1, "Diffusion Policy": 75.4, "ACT": 47.7}
