@@ -18,7 +18,7 @@ png} and libero_spatial_curve.png (benchmarks/suite.py).
 
 from __future__ import annotations
 
-from kitchen import ACT, CAMERA, DIFFUSION, PRESETS
+from kitchen import ACT, CAMERA, DIFFUSION, PRESETS, QUEST_OFFSET
 from suite import Budget, Spec, TaskSuccess, main
 
 from lerobot.envs.configs import LiberoEnv
@@ -47,6 +47,8 @@ SPECS = {SUITE: Spec(
     paper_source="QueST paper, Table 10 (LIBERO-90 multitask, mean success % over its 90 tasks; 50 human "
                  "demonstrations a task, GPU budgets)",
     target=80.0, target_peer="quest", margin=10.0,
+    # quest with VQ-BeT's offset head (the transfer protocol names it; on ML45 and Kitchen it moved most).
+    ablations=QUEST_OFFSET,
     notes=f"Tasks {', '.join(map(str, TASK_IDS))} of {SUITE} (the bowl between the plate and the ramekin, next to "
           "the ramekin, from the table centre: docs/data.md); recorded on sampled layouts, evaluated on LIBERO's "
           "shipped init states 0..n-1.")}

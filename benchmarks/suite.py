@@ -207,7 +207,7 @@ class TaskSuccess:
                              for name in self.tasks.values()}}
 
     def describe(self) -> str:
-        return ("Success: the env's own `is_success` before the episode's last step, in % of a task's episodes "
+        return ("Success: the env's own `is_success` within the episode's steps, in % of a task's episodes "
                 "(LeRobot's pc_success), and the mean over the tasks.")
 
     def columns(self) -> list[str]:
