@@ -257,7 +257,7 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
         meta, summary = data["meta"], data["summary"]
         found = {peer: (f, runs) for f in ablations for peer, runs in f["summary"].items()}
 
-        def shown(agg: dict) -> str:  # suite.aggregate's mean, ± the std over seeds where there are several
+        def shown(agg: dict) -> str:  # suite.MultiGoal.aggregate's mean, ± the std over seeds where there are several
             return f"{agg['goals']:.2f}" + (f" ± {agg['goals_std']:.2f}" if agg["goals_std"] is not None else "")
 
         def goals(column: str) -> str:

@@ -342,7 +342,8 @@ def targets(spec: Spec, summary: dict) -> list[list[object]]:
 
     if spec.target_peer in summary:
         reached = summary[spec.target_peer][key]
-        rows.append([f"{spec.target_peer} >= {spec.target:g} {spec.metrics.unit()}", f"{reached:.2f}", met(reached >= spec.target)])
+        rows.append([f"{spec.target_peer} >= {spec.target:g} {spec.metrics.unit()}", f"{reached:.2f}",
+                     met(reached >= spec.target)])
     vqbet = summary.get("quest_vqbet")
     if vqbet and "quest" in summary:
         bar = vqbet[key] - (vqbet[f"{key}_std"] or 0.0)
@@ -361,7 +362,8 @@ def markdown(spec: Spec, meta: dict, budget: Budget, demos: dict, results: dict,
     metrics = spec.metrics
     per_task = " per task" if isinstance(metrics, TaskSuccess) else ""
     lines = [f"# {spec.title}", "", harness.meta_line(meta), "",
-             f"Mode `{meta['mode']}`: {budget.demos} scripted-expert demonstrations{per_task} ({meta['frames']} frames; "
+             f"Mode `{meta['mode']}`: {budget.demos} scripted-expert demonstrations{per_task} "
+             f"({meta['frames']} frames; "
              f"{meta['expert']}), {budget.epochs} epochs for every peer at batch {budget.batch_size} "
              f"({budget.tokenizer_epochs} of them on the tokenizer for {', '.join(TWO_STAGE)}), lerobot-train seeds "
              f"{', '.join(map(str, meta['trained_seeds']))} of the mode's {budget.seeds}; each checkpoint evaluated by "
