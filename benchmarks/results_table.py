@@ -69,6 +69,12 @@ def pm(values: list[float], digits: int = 1) -> str:
     return f"{mean:.{digits}f} ± {statistics.stdev(values):.{digits}f}"
 
 
+def seeds_cell(agg: dict, key: str, digits: int) -> str:
+    """A benchmarks/suite.py aggregate's mean of `key`, ± its std over seeds where there are several."""
+    std = agg[f"{key}_std"]
+    return f"{agg[key]:.{digits}f}" + (f" ± {std:.{digits}f}" if std is not None else "")
+
+
 def overall(success: dict[str, float]) -> float:
     """A MetaWorld evaluation's overall success: the mean over its tasks (each evaluated on the same episodes)."""
     return statistics.mean(success.values())
@@ -257,8 +263,8 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
         meta, summary = data["meta"], data["summary"]
         found = {peer: (f, runs) for f in ablations for peer, runs in f["summary"].items()}
 
-        def shown(agg: dict) -> str:  # suite.MultiGoal.aggregate's mean, ± the std over seeds where there are several
-            return f"{agg['goals']:.2f}" + (f" ± {agg['goals_std']:.2f}" if agg["goals_std"] is not None else "")
+        def shown(agg: dict) -> str:
+            return seeds_cell(agg, "goals", 2)
 
         def goals(column: str) -> str:
             if column in summary:
@@ -291,7 +297,6 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
     return read
 
 
-
 def task_success(paper_demos: int, paper_epochs: int, what: str) -> Callable[[list[dict]], Cells]:
     """A benchmarks/suite.py results file of TaskSuccess (LIBERO): the success rate, the mean over its tasks, at the
     last checkpoint, mean ± std over the seeds trained; `what` says what was recorded and observed."""
@@ -300,8 +305,7 @@ def task_success(paper_demos: int, paper_epochs: int, what: str) -> Callable[[li
         meta, summary = data["meta"], data["summary"]
 
         def shown(peer: str) -> str:
-            agg = summary[peer]
-            return f"{agg['success']:.1f}" + (f" ± {agg['success_std']:.1f}" if agg["success_std"] is not None else "")
+            return seeds_cell(summary[peer], "success", 1)
 
         lerobot = [peer for peer in ("diffusion", "act") if peer in summary]
         best = max(lerobot, key=lambda peer: summary[peer]["success"], default=None)
@@ -318,6 +322,7 @@ def task_success(paper_demos: int, paper_epochs: int, what: str) -> Callable[[li
             note=f"`{meta['spec']}.json`: success % (the env's own), the mean over {tasks} tasks, {what}; per task: "
                  f"{per_task}." + (f" Not run yet: {', '.join(missing)}." if missing else ""))
     return read
+
 
 # The rows, in order: (label, source files, how a cell is read, the paper's number).
 ROWS = (

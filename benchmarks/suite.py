@@ -27,6 +27,7 @@ from pathlib import Path
 import harness
 import numpy as np
 
+from lerobot_quest.envs.common import episodes_per_task, success_per_task
 from lerobot_quest.envs.multigoal import goal_order_entropy, orders_from_flags
 from lerobot_quest.extras import pyplot
 
@@ -94,6 +95,7 @@ class MultiGoal:
     n_orders_from: int  # ... drawn from how many (Kitchen: 4 of 7 tasks; Ant: the 4 corners)
     key: ClassVar[str] = "goals"  # a run's headline number
     episode_data: ClassVar[bool] = True  # the orders are read off every step's observations
+    counted: ClassVar[str] = ""  # what the budget's demos and episodes count per (all of them: "")
 
     def unit(self) -> str:
         return f"goals (of {self.n_goals})"
@@ -180,6 +182,7 @@ class TaskSuccess:
     tasks: dict[int, str]  # the env's task ids (as LeRobot's evaluator reports them) -> the names shown
     key: ClassVar[str] = "success"
     episode_data: ClassVar[bool] = False  # eval_policy_all's per-task successes are all it needs
+    counted: ClassVar[str] = " per task"
 
     def unit(self) -> str:
         return "success (%, mean over tasks)"
@@ -194,11 +197,9 @@ class TaskSuccess:
         return {"episodes_per_task": per_task, "steps": _lengths(index)}
 
     def of_evaluation(self, info: dict) -> dict:
-        rates = {self.tasks[entry["task_id"]]: 100.0 * float(np.mean(entry["metrics"]["successes"]))
-                 for entry in info["per_task"]}
+        rates = success_per_task(info, self.tasks)
         return {"success": statistics.mean(rates.values()), "per_task": rates,
-                "episodes": {self.tasks[e["task_id"]]: len(e["metrics"]["successes"]) for e in info["per_task"]},
-                "eval_s": info["overall"]["eval_s"]}
+                "episodes": episodes_per_task(info, self.tasks), "eval_s": info["overall"]["eval_s"]}
 
     def aggregate(self, runs: dict[int, dict]) -> dict:
         success, std = mean_std([run["metrics"]["success"] for run in runs.values()])
@@ -360,7 +361,7 @@ def targets(spec: Spec, summary: dict) -> list[list[object]]:
 
 def markdown(spec: Spec, meta: dict, budget: Budget, demos: dict, results: dict, summary: dict) -> str:
     metrics = spec.metrics
-    per_task = " per task" if isinstance(metrics, TaskSuccess) else ""
+    per_task = metrics.counted
     lines = [f"# {spec.title}", "", harness.meta_line(meta), "",
              f"Mode `{meta['mode']}`: {budget.demos} scripted-expert demonstrations{per_task} "
              f"({meta['frames']} frames; "

@@ -3,7 +3,7 @@ dataset features of the observations, vector envs, and the optional gymnasium-ro
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -77,10 +77,10 @@ def make_vector_env(factory: Callable[[], gym.Env], n_envs: int, use_async_envs:
     return vector_cls([factory for _ in range(n_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
 
 
-def success_per_task(info: dict, task_names: list[str]) -> dict[str, float]:
+def success_per_task(info: dict, task_names: Sequence[str] | Mapping[int, str]) -> dict[str, float]:
     """Success rate (%) per task from lerobot-eval's `eval_info.json` (`eval_policy_all`'s "per_task"), named:
     LeRobot reports a task by its index in the env config's task list (`task_names`), the order the envs'
-    `create_envs` builds them in."""
+    `create_envs` builds them in; LIBERO by its suite's task id (`task_names`: id -> name)."""
     rates = {}
     for entry in info["per_task"]:
         successes = entry["metrics"]["successes"]
@@ -88,6 +88,6 @@ def success_per_task(info: dict, task_names: list[str]) -> dict[str, float]:
     return rates
 
 
-def episodes_per_task(info: dict, task_names: list[str]) -> dict[str, int]:
+def episodes_per_task(info: dict, task_names: Sequence[str] | Mapping[int, str]) -> dict[str, int]:
     """How many episodes of each task that `eval_info.json` holds, named as `success_per_task` names them."""
     return {task_names[entry["task_id"]]: len(entry["metrics"]["successes"]) for entry in info["per_task"]}
