@@ -99,6 +99,9 @@ def peer_args(name: str, tokenizer_steps: int, quest_preset: str = "quest_cpu.ya
     raise ValueError(f"unknown peer {name!r}")
 
 
+# quest's few-shot fine-tuning, as the authors' LIBERO recipe (paper Table 7: loss scale 10): the decoder tuned with
+# the L1 loss on decoded predicted codes (paper Eq. 7). The others fine-tune as LeRobot does.
+QUEST_FINETUNE = ("--policy.decoder_l1_weight=10",)
 NUMBER_TYPES = {"int": int, "float": float}  # the Mode fields (annotations as strings) a flag can override
 
 

@@ -18,6 +18,8 @@ png} and libero_spatial_curve.png (benchmarks/suite.py).
 
 from __future__ import annotations
 
+import functools
+
 from kitchen import ACT, CAMERA, DIFFUSION, PRESETS, QUEST_OFFSET
 from suite import Budget, Spec, TaskSuccess, main
 
@@ -37,12 +39,18 @@ MODES = {"quick": Budget(demos=20, epochs=6, tokenizer_epochs=2, batch_size=32, 
 # QueST paper, Table 10 (LIBERO-90 multitask): the mean of its 90 per-task success rates, in %.
 PAPER = {"QueST": 89.5, "VQ-BeT": 80.1, "Diffusion Policy": 75.4, "ACT": 47.7}
 
+
+def libero_env(task_ids: tuple[int, ...], length: int) -> LiberoEnv:
+    """What `lerobot-eval --env.type=libero` evaluates on: the suite's tasks, LIBERO's shipped init states."""
+    return LiberoEnv(task=SUITE, task_ids=list(task_ids), observation_height=IMAGE_SIZE, observation_width=IMAGE_SIZE,
+                     episode_length=length)
+
+
 SPECS = {SUITE: Spec(
     name=SUITE, title="LIBERO-spatial multitask (two 128x128 cameras + state)",
     recipe={"env": "libero", "suite": SUITE, "task_ids": list(TASK_IDS), "seed": 0},
     episode_length=EPISODE_LENGTH,
-    env=lambda length: LiberoEnv(task=SUITE, task_ids=list(TASK_IDS), observation_height=IMAGE_SIZE,
-                                 observation_width=IMAGE_SIZE, episode_length=length),
+    env=functools.partial(libero_env, TASK_IDS),
     peers=PEERS, modes=MODES, metrics=TaskSuccess({i: f"task {i}" for i in TASK_IDS}), paper=PAPER,
     paper_source="QueST paper, Table 10 (LIBERO-90 multitask, mean success % over its 90 tasks; 50 human "
                  "demonstrations a task, GPU budgets)",

@@ -170,11 +170,6 @@ def shot_seeds(seed: int) -> dict[str, int]:
     return {"demos": SHOT_SEED + 100 * seed, "train": SEED + seed, "eval": EVAL_SEED + 1000 * seed}
 
 
-# quest's few-shot fine-tuning, as the authors' LIBERO recipe: the decoder tuned with the L1 loss on decoded
-# predicted codes (paper Eq. 7). The others fine-tune as LeRobot does.
-QUEST_FINETUNE = ("--policy.decoder_l1_weight=10",)
-
-
 class FinetuneVariant(NamedTuple):
     """A few-shot ablation (`--finetune-variants`): a row fine-tuned from the same checkpoint as its peer's."""
 
@@ -187,14 +182,14 @@ FINETUNE_VARIANTS = {
     # The decoder frozen, as the authors' README says for MetaWorld (l1_loss_scale 0).
     "no_decoder_l1": FinetuneVariant("quest", "no decoder fine-tuning", ()),
     "decoder_l1_encoded": FinetuneVariant("quest", "decoder fine-tuned on sampled and encoded codes",
-                                          (*QUEST_FINETUNE, "--policy.decoder_l1_codes=sampled+encoded")),
+                                          (*harness.QUEST_FINETUNE, "--policy.decoder_l1_codes=sampled+encoded")),
     # The prior kept; the held-out tasks' new embeddings trained (and the decoder).
     "task_only": FinetuneVariant("quest", "only task embeddings and decoder fine-tuned",
-                                 (*QUEST_FINETUNE, "--policy.stage2_trains=task")),
+                                 (*harness.QUEST_FINETUNE, "--policy.stage2_trains=task")),
     # The authors' few-shot lr (train_fewshot.yaml: 1e-4, cosine to 1e-5); without it a run keeps its pretraining
     # preset's (quest_cpu.yaml: 5e-4). quest_vqbet fine-tunes at its own 5.5e-5.
     "authors_lr": FinetuneVariant("quest", "fine-tuned at the authors' lr 1e-4 (the rest: the preset's 5e-4)",
-                                  (*QUEST_FINETUNE, "--policy.optimizer_lr=1e-4")),
+                                  (*harness.QUEST_FINETUNE, "--policy.optimizer_lr=1e-4")),
     # The decoder's L1 ten times heavier, as heavy as quest_vqbet's offset loss (weight 100 on the same normalised
     # actions): does quest transfer better when its per-action correction weighs as much?
     "decoder_l1_100": FinetuneVariant("quest", "decoder L1 weight 100 (the rest: 10)",
@@ -203,7 +198,7 @@ FINETUNE_VARIANTS = {
     # its GPT: the one thing quest_vqbet's fine-tuning has that quest's has not (heads_only,
     # docs/benchmarks/metaworld.md).
     "decoder_l1_to_prior": FinetuneVariant("quest", "decoder L1 also trains the prior (straight-through codes)",
-                                           (*QUEST_FINETUNE, "--policy.decoder_l1_to_prior=true")),
+                                           (*harness.QUEST_FINETUNE, "--policy.decoder_l1_to_prior=true")),
     # quest_vqbet's per-action correction, its offset head, kept as pretrained: the counterpart of quest's frozen
     # decoder (is fine-tuning it what makes quest_vqbet transfer better?).
     "no_offset_loss": FinetuneVariant("quest_vqbet", "offset head not fine-tuned (offset loss 0)",
@@ -220,7 +215,7 @@ def finetune_args(name: str, checkpoint: Path, variant: str = "fewshot") -> list
     if variant != "fewshot":
         flags = FINETUNE_VARIANTS[variant].flags
     else:
-        flags = QUEST_FINETUNE if harness.base_peer(name) == "quest" else ()
+        flags = harness.QUEST_FINETUNE if harness.base_peer(name) == "quest" else ()
     return [f"--policy.path={checkpoint}", *flags]
 
 

@@ -247,6 +247,27 @@ def quickstart(files: list[dict]) -> Cells:
                f"{stages}), peak memory {result['peak_rss_gb']:.2f} GB.")
 
 
+def suite_columns(summary: dict, found: dict, stand_ins: dict[str, tuple[str, str]],
+                  shown: Callable[[dict], str]) -> tuple[dict[str, str], list[str], list[str]]:
+    """A benchmarks/suite.py row's columns of ours from its results file's `summary`, a column it lacks from the
+    ablation `stand_ins` names (column -> (ablation, what it changes)) where `found` (peer -> (file, aggregate), the
+    row's further files) has it; also the peers measured nowhere and which stand-ins were used, for the footnote."""
+    def cell(column: str) -> str:
+        if column in summary:
+            return shown(summary[column])
+        if column in stand_ins and stand_ins[column][0] in found:
+            ablation, change = stand_ins[column]
+            return shown(found[ablation][1]) + (f" ({change})" if change else "")
+        return NONE
+
+    cells = {column: cell(column) for column in ("quest", "quest_offset", "quest_vqbet")}
+    measured = {column for column, value in cells.items() if value != NONE} | set(summary)
+    missing = [peer for peer in ("quest", "quest_vqbet", "diffusion", "act") if peer not in measured]
+    used = [f"{column}: `{found[ablation][0]['meta']['spec']}_{ablation}.json`, the `{ablation}` ablation"
+            for column, (ablation, _) in stand_ins.items() if column not in summary and ablation in found]
+    return cells, missing, used
+
+
 def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
               stand_ins: dict[str, tuple[str, str]] | None = None,
               mentions: dict[str, str] | None = None) -> Callable[[list[dict]], Cells]:
@@ -266,21 +287,9 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
         def shown(agg: dict) -> str:
             return seeds_cell(agg, "goals", 2)
 
-        def goals(column: str) -> str:
-            if column in summary:
-                return shown(summary[column])
-            if column in stand_ins and stand_ins[column][0] in found:
-                ablation, change = stand_ins[column]
-                return shown(found[ablation][1]) + (f" ({change})" if change else "")
-            return NONE
-
+        cells, missing, used = suite_columns(summary, found, stand_ins, shown)
         lerobot = [peer for peer in ("diffusion", "act") if peer in summary]
         best = max(lerobot, key=lambda peer: summary[peer]["goals"], default=None)
-        cells = {column: goals(column) for column in ("quest", "quest_offset", "quest_vqbet")}
-        measured = {column for column, cell in cells.items() if cell != NONE} | set(lerobot)
-        missing = [peer for peer in ("quest", "quest_vqbet", "diffusion", "act") if peer not in measured]
-        used = [f"{column}: `{found[ablation][0]['meta']['spec']}_{ablation}.json`, the `{ablation}` ablation"
-                for column, (ablation, _) in stand_ins.items() if column not in summary and ablation in found]
         mentioned = [f"`{ablation}` ({change}) {shown(found[ablation][1])}"
                      for ablation, change in mentions.items() if ablation in found]
         return Cells(
@@ -297,30 +306,37 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
     return read
 
 
-def task_success(paper_demos: int, paper_epochs: int, what: str) -> Callable[[list[dict]], Cells]:
+def task_success(paper_demos: int, paper_epochs: int, what: str,
+                 stand_ins: dict[str, tuple[str, str]] | None = None) -> Callable[[list[dict]], Cells]:
     """A benchmarks/suite.py results file of TaskSuccess (LIBERO): the success rate, the mean over its tasks, at the
-    last checkpoint, mean ± std over the seeds trained; `what` says what was recorded and observed."""
+    last checkpoint, mean ± std over the seeds trained; `what` says what was recorded and observed, `stand_ins` as
+    `multigoal`'s."""
+    stand_ins = stand_ins or {}
+
     def read(files: list[dict]) -> Cells:
-        (data,) = files
+        data, *ablations = files
         meta, summary = data["meta"], data["summary"]
+        found = {peer: (f, runs) for f in ablations for peer, runs in f["summary"].items()}
 
-        def shown(peer: str) -> str:
-            return seeds_cell(summary[peer], "success", 1)
+        def shown(agg: dict) -> str:
+            return seeds_cell(agg, "success", 1)
 
+        cells, missing, used = suite_columns(summary, found, stand_ins, shown)
         lerobot = [peer for peer in ("diffusion", "act") if peer in summary]
         best = max(lerobot, key=lambda peer: summary[peer]["success"], default=None)
-        missing = [peer for peer in ("quest", "quest_vqbet", "diffusion", "act") if peer not in summary]
+        shown_runs = [*summary.items(), *((ablation, found[ablation][1]) for column, (ablation, _) in stand_ins.items()
+                                          if column not in summary and ablation in found)]
         per_task = "; ".join(f"{peer} " + ", ".join(f"{task} {rate:.0f}" for task, rate in agg["per_task"].items())
-                             for peer, agg in summary.items())
+                             for peer, agg in shown_runs)
         tasks = len(meta["recipe"]["task_ids"])
         return Cells(
-            **{column: shown(column) if column in summary else NONE for column in ("quest", "quest_vqbet")},
-            peer=f"{best} {shown(best)}" if best else NONE,
+            **cells, peer=f"{best} {shown(summary[best])}" if best else NONE,
             budget=f"{meta['demos']} of {paper_demos} demos a task, {meta['epochs']} of {paper_epochs} epochs, "
                    f"{tasks} tasks",
             seeds=f"{len(meta['trained_seeds'])} × {tasks} tasks × {meta['episodes']}",
             note=f"`{meta['spec']}.json`: success % (the env's own), the mean over {tasks} tasks, {what}; per task: "
-                 f"{per_task}." + (f" Not run yet: {', '.join(missing)}." if missing else ""))
+                 f"{per_task}." + (f" {'; '.join(used)}, at the same budget and evaluation episodes." if used else "")
+                 + (f" Not run yet: {', '.join(missing)}." if missing else ""))
     return read
 
 
@@ -358,9 +374,11 @@ ROWS = (
                   {"quest_vqbet": ("quest_vqbet_obs10", "10 frames, not 100"), "quest_offset": ("quest_offset", "")},
                   {"quest_vqbet_obs10_lr10x": "10 frames and the prior's learning rate 10x the paper's"}),
         "3.22 (VQ-BeT, Table 2)"),
-    Row("[LIBERO-spatial multitask, cameras](docs/benchmarks/libero.md) (%)", ("libero_spatial.json",),
+    Row("[LIBERO-spatial multitask, cameras](docs/benchmarks/libero.md) (%)",
+        ("libero_spatial.json", "libero_spatial_quest_offset.json"),
         task_success(50, 120, "our expert's demonstrations on sampled layouts (the paper: LIBERO's human ones), "
-                     "both 128x128 cameras + the 8-d state, evaluated on LIBERO's shipped init states"),
+                     "both 128x128 cameras + the 8-d state, evaluated on LIBERO's shipped init states",
+                     {"quest_offset": ("quest_offset", "")}),
         "89.5 (QueST, Table 10, LIBERO-90)"),
 )
 

@@ -12,6 +12,9 @@ Both per seed, with the mean and standard deviation over seeds; the demonstratio
 kept `--work-dir` reuses the recording, every finished run and evaluation, and resumes an interrupted recording or
 training run, so a benchmark longer than a session runs in pieces (`--peers`, `--seeds` and `--evaluate-saved`
 pick a piece).
+
+A spec with a `Transfer` is QueST's few-shot protocol (LIBERO): each peer pretrained once on the recipe, then per
+seed fine-tuned on a few demonstrations of held-out tasks and evaluated on those.
 """
 
 from __future__ import annotations
@@ -53,6 +56,8 @@ class Budget:
     num_workers: int = 1  # lerobot-train's data loader processes
     record_workers: int = 1  # expert processes while recording
     eval_length: int = 0  # steps of an evaluation episode (0: the recording's; less only for a smoke test)
+    shots: int = 0  # a transfer spec's demonstrations per held-out task (recorded per fine-tuning seed)
+    finetune_epochs: int = 0  # a transfer spec's fine-tuning epochs of its shots
 
 
 def _loaded_columns(root: Path) -> dict[str, np.ndarray]:
@@ -241,6 +246,22 @@ class TaskSuccess:
 
 
 @dataclass(frozen=True)
+class Transfer:
+    """QueST's few-shot protocol (paper §4.2): every peer is pretrained once (lerobot-train seed 0) on the spec's
+    recipe, then for each seed s fine-tuned from that checkpoint (`--policy.path`) on `Budget.shots`
+    demonstrations a held-out task, recorded for that seed, and evaluated on the held-out tasks: a transfer
+    spec's `env` and `metrics` are the held-out tasks', its seeds the fine-tuning's."""
+
+    recipe: dict  # the held-out tasks' lerobot-quest-generate settings (their seed: `shot_seed`)
+    flags: dict[str, tuple[str, ...]] = field(default_factory=dict)  # a base peer's fine-tuning flags (else none)
+
+    @staticmethod
+    def shot_seed(seed: int) -> int:
+        """The recipe seed of fine-tuning seed `seed`'s shots: apart from each other's and the pretraining's (0)."""
+        return 1000 * (seed + 1)
+
+
+@dataclass(frozen=True)
 class Spec:
     name: str  # results file stem
     title: str
@@ -252,7 +273,7 @@ class Spec:
     metrics: MultiGoal | TaskSuccess
     paper: dict[str, float]  # the papers' numbers per method, for reference ...
     paper_source: str  # ... and where they come from
-    target: float  # target_peer's target, in the metrics' headline unit
+    target: float | None  # target_peer's target, in the metrics' headline unit (None: none but the peers')
     target_peer: str = "quest_vqbet"
     margin: float = 0.5  # ours must beat LeRobot's best peer by this much
     notes: str = ""
@@ -263,6 +284,7 @@ class Spec:
     # checkpoints are evaluated, as `lerobot-eval --policy.<field>=...` would). They evaluate that run's
     # checkpoints and train nothing; `--peers` names them as it names ablations.
     inference_ablations: dict[str, tuple[str, dict[str, object]]] = field(default_factory=dict)
+    transfer: Transfer | None = None  # set: the peers are pretrained on `recipe`, then fine-tuned and evaluated
 
 
 def trained_as(spec: Spec, peer: str) -> str:
@@ -296,8 +318,14 @@ def evaluate(spec: Spec, checkpoint: Path, budget: Budget, peer: str) -> dict:
 
 
 def steps(spec: Spec, peer: str, budget: Budget, spe: int) -> tuple[int, int]:
-    """(tokenizer steps, total steps) of a peer: the same epochs for every peer."""
+    """(tokenizer steps, total steps) of a peer trained from scratch: the same epochs for every peer."""
     return (budget.tokenizer_epochs * spe if base_peer(spec, peer) in TWO_STAGE else 0), budget.epochs * spe
+
+
+def evaluated_steps(spec: Spec, peer: str, budget: Budget, spe: int) -> tuple[int, int]:
+    """(steps before the first evaluated checkpoint, total steps) of the run a peer is evaluated on: its training,
+    past its tokenizer stage; a transfer's fine-tuning, all of it (its step counter starts past that stage)."""
+    return (0, budget.finetune_epochs * spe) if spec.transfer is not None else steps(spec, peer, budget, spe)
 
 
 def peer_args(spec: Spec, peer: str, tokenizer_steps: int) -> list[str]:
@@ -307,11 +335,11 @@ def peer_args(spec: Spec, peer: str, tokenizer_steps: int) -> list[str]:
 
 
 def curve(spec: Spec, peer: str, out: Path, budget: Budget, spe: int) -> dict[float, dict]:
-    """The saved curve checkpoints past the tokenizer stage, evaluated, by epochs."""
-    tokenizer_steps, total = steps(spec, peer, budget, spe)
+    """The saved curve checkpoints of the evaluated run, evaluated, by epochs."""
+    first, total = evaluated_steps(spec, peer, budget, spe)
     points = {}
     for step, checkpoint in harness.curve_checkpoints(out, budget.curve_every * spe, total).items():
-        if step > tokenizer_steps:
+        if step > first:
             epoch = round(step / spe, 2)
             points[epoch] = evaluate(spec, checkpoint, budget, peer)
             print(f"    {peer} {out.name} after {epoch} epochs: {points[epoch][spec.metrics.key]:.2f} "
@@ -323,16 +351,47 @@ def run_dir(spec: Spec, peer: str, seed: int, work: Path) -> Path:
     return work / f"{trained_as(spec, peer)}_seed{seed}"
 
 
-def run_peer(spec: Spec, peer: str, seed: int, data: Path, work: Path, budget: Budget, spe: int) -> dict:
+def train_peer(spec: Spec, peer: str, seed: int, data: Path, out: Path, budget: Budget, spe: int
+               ) -> harness.TrainResult:
     tokenizer_steps, total = steps(spec, peer, budget, spe)
-    out = run_dir(spec, peer, seed, work)
     print(f"... {peer} seed {seed}: {budget.epochs} epochs, {total} steps", flush=True)
-    trained = harness.train(peer_args(spec, trained_as(spec, peer), tokenizer_steps), data, out, total,
-                            budget.batch_size, seed,
-                            save_freq=harness.save_freq(budget.save_every, budget.curve_every, spe),
-                            num_workers=budget.num_workers)
+    return harness.train(peer_args(spec, trained_as(spec, peer), tokenizer_steps), data, out, total,
+                         budget.batch_size, seed,
+                         save_freq=harness.save_freq(budget.save_every, budget.curve_every, spe),
+                         num_workers=budget.num_workers)
+
+
+def shots(spec: Spec, budget: Budget, seed: int, work_dir: Path) -> Path:
+    """Fine-tuning seed `seed`'s demonstrations of the held-out tasks (recorded once, kept in the work dir)."""
+    recipe = {**spec.transfer.recipe, "seed": Transfer.shot_seed(seed), "episodes_per_task": budget.shots,
+              "episode_length": spec.episode_length}
+    return harness.record(recipe, work_dir / f"{spec.name}_{budget.shots}shots_seed{seed}",
+                          workers=budget.record_workers)[0]
+
+
+def run_peer(spec: Spec, peer: str, seed: int, data: Path, work: Path, budget: Budget, spe: int) -> dict:
+    """One seed of a peer: trained (a transfer spec: its pretraining, seed 0, shared by its seeds, then fine-tuned
+    on the seed's shots) and evaluated at its curve checkpoints."""
+    out = run_dir(spec, peer, seed, work)
+    if spec.transfer is None:
+        trained = train_peer(spec, peer, seed, data, out, budget, spe)
+        return {"train": vars(trained), **evaluated(spec, peer, out, budget, spe)}
+    pretrained = train_peer(spec, peer, 0, data, work / f"{trained_as(spec, peer)}_pretrained", budget, spe)
+    shot_data = shots(spec, budget, seed, work.parent)
+    shot_spe = harness.steps_per_epoch(shot_data, budget.batch_size)
+    total = budget.finetune_epochs * shot_spe
+    print(f"... {peer} seed {seed}: {budget.shots}-shot fine-tuning, {budget.finetune_epochs} epochs, {total} steps",
+          flush=True)
+    flags = spec.transfer.flags.get(base_peer(spec, peer), ())
+    tuned = harness.train([f"--policy.path={pretrained.checkpoint}", *flags], shot_data, out, total,
+                          budget.batch_size, seed, save_freq=harness.save_freq(0, budget.curve_every, shot_spe),
+                          num_workers=budget.num_workers)
+    return {"pretrain": vars(pretrained), "train": vars(tuned), **evaluated(spec, peer, out, budget, shot_spe)}
+
+
+def evaluated(spec: Spec, peer: str, out: Path, budget: Budget, spe: int) -> dict:
     points = curve(spec, peer, out, budget, spe)
-    return {"train": vars(trained), "metrics": points[max(points)], "curve": points}
+    return {"metrics": points[max(points)], "curve": points}
 
 
 def targets(spec: Spec, summary: dict) -> list[list[object]]:
@@ -341,7 +400,7 @@ def targets(spec: Spec, summary: dict) -> list[list[object]]:
     def met(ok: bool) -> str:
         return "yes" if ok else "**no**"
 
-    if spec.target_peer in summary:
+    if spec.target is not None and spec.target_peer in summary:
         reached = summary[spec.target_peer][key]
         rows.append([f"{spec.target_peer} >= {spec.target:g} {spec.metrics.unit()}", f"{reached:.2f}",
                      met(reached >= spec.target)])
@@ -371,6 +430,16 @@ def markdown(spec: Spec, meta: dict, budget: Budget, demos: dict, results: dict,
              f"LeRobot's evaluator on {budget.episodes} episodes{per_task} of "
              f"{budget.eval_length or spec.episode_length} steps (seeds {EVAL_SEED}+). {metrics.describe()} "
              f"Mean ± std over seeds. {spec.notes}", ""]
+    if spec.transfer is not None:
+        pretraining = ", ".join(f"{peer} {next(iter(runs.values()))['pretrain']['wall_s'] / 60:.0f} min"
+                                for peer, runs in results.items())
+        flags = "; ".join(f"{peer} `{' '.join(f)}`" for peer, f in spec.transfer.flags.items()) or "none"
+        lines += [f"Transfer: each peer is pretrained once as above (lerobot-train seed 0; {pretraining}; not "
+                  f"evaluated, the held-out tasks are not in it), then for each seed fine-tuned from that checkpoint "
+                  f"(`--policy.path`) on {budget.shots} demonstrations{per_task} of the held-out tasks recorded for "
+                  f"the seed, {budget.finetune_epochs} epochs (fine-tuning flags: {flags}; the others as LeRobot "
+                  f"fine-tunes). The evaluation, the train minutes and the demonstrations' line are the fine-tuning's "
+                  f"(seed {meta['trained_seeds'][0]}'s shots).", ""]
     left_out = [peer for peer in spec.peers if peer not in results]
     if left_out:
         lines += [f"Not run in this call: {', '.join(left_out)}.", ""]
@@ -455,14 +524,18 @@ def main(specs: dict[str, Spec], doc: str) -> None:
         raise SystemExit(f"--peers: {unknown} are not peers of {spec.name} ({list(spec.peers)}) nor its "
                          f"ablations ({[*spec.ablations, *spec.inference_ablations]})")
     seeds = args.only_seeds if args.only_seeds is not None else list(range(budget.seeds))
+    if spec.transfer is not None and not (budget.shots and budget.finetune_epochs):
+        raise SystemExit(f"{spec.name} fine-tunes on its held-out tasks: --shots and --finetune-epochs must be > 0")
     recipe = {**spec.recipe, "episodes_per_task": budget.demos, "episode_length": spec.episode_length}
     data, expert = harness.record(recipe,
                                   args.work_dir / f"{spec.name}_{budget.demos}demos", workers=budget.record_workers)
     print(f"... recorded {data} ({expert})", flush=True)
+    shot_data = {seed: shots(spec, budget, seed, args.work_dir) for seed in (seeds if spec.transfer else ())}
     if args.record_only:
         return
-    demos = spec.metrics.of_demonstrations(data)
     spe = harness.steps_per_epoch(data, budget.batch_size)
+    # The demonstrations shown beside the peers: what the evaluated policies were last trained on.
+    demos = spec.metrics.of_demonstrations(shot_data[seeds[0]] if shot_data else data)
     work = args.work_dir / f"{spec.name}_{args.mode}"
     results: dict[str, dict[int, dict]] = {}
     for peer in peers:
@@ -470,7 +543,8 @@ def main(specs: dict[str, Spec], doc: str) -> None:
             if args.evaluate_saved:
                 out = run_dir(spec, peer, seed, work)
                 if (out / "checkpoints" / "last").is_dir():
-                    curve(spec, peer, out, budget, spe)
+                    curve(spec, peer, out, budget,
+                          harness.steps_per_epoch(shot_data[seed], budget.batch_size) if shot_data else spe)
                 continue
             results.setdefault(peer, {})[seed] = run_peer(spec, peer, seed, data, work, budget, spe)
     if args.evaluate_saved:

@@ -155,6 +155,45 @@ def test_kitchen_benchmark_smoke(tmp_path):
         (tmp_path / "kitchen_state_quest_replan8.md").read_text()
 
 
+@pytest.mark.slow
+def test_a_transfer_spec_pretrains_once_and_fine_tunes_each_seed_on_its_own_shots(tmp_path):
+    """suite.py's transfer protocol (LIBERO's, here on Kitchen's cheap state expert): every peer is pretrained
+    once with seed 0, each seed fine-tunes that checkpoint on shots recorded for it (quest with its decoder L1),
+    only the fine-tuning is evaluated, and a second call reuses every run and evaluation."""
+    script = (f"import dataclasses, sys; sys.path.insert(0, {str(BENCHMARKS)!r}); import kitchen, suite; "
+              "spec = dataclasses.replace(kitchen.SPECS['kitchen_state'], name='kt', peers={k: kitchen.PEERS[k] "
+              "for k in ('quest', 'act')}, target=None, transfer=suite.Transfer(recipe={'env': 'kitchen', "
+              "'obs_type': kitchen.KITCHEN_SPLIT_STATE}, flags={'quest': ('--policy.decoder_l1_weight=10',)})); "
+              "suite.main({'kt': spec}, 'transfer')")
+    args = ["--demos", "2", "--epochs", "2", "--tokenizer-epochs", "1", "--batch-size", "64", "--episodes", "1",
+            "--eval-length", "10", "--seeds", "2", "--shots", "1", "--finetune-epochs", "2", "--curve-every", "1",
+            "--num-workers", "0", "--work-dir", str(tmp_path / "work"), "--results-dir", str(tmp_path)]
+    subprocess.run([sys.executable, "-c", script, *args], check=True, capture_output=True, timeout=900)
+    data = json.loads((tmp_path / "kt.json").read_text())
+    work = tmp_path / "work"
+    markers = {seed: json.loads((work / f"kt_1shots_seed{seed}.recorded.json").read_text())["settings"]
+               for seed in (0, 1)}
+    assert [markers[s]["seed"] for s in (0, 1)] == [1000, 2000] and markers[0]["episodes_per_task"] == 1
+    for peer in ("quest", "act"):
+        runs = data["results"][peer]
+        pretrained = work / "kt_quick" / f"{peer}_pretrained"
+        assert runs["0"]["pretrain"] == runs["1"]["pretrain"]  # trained once, with seed 0
+        assert "--seed=0" in json.loads((work / "kt_quick" / f"{peer}_pretrained.result.json").read_text())["command"]
+        for seed in ("0", "1"):
+            command = json.loads((work / "kt_quick" / f"{peer}_seed{seed}.result.json").read_text())["command"]
+            assert command[1] == f"--policy.path={pretrained}/checkpoints/last/pretrained_model"
+            assert ("--policy.decoder_l1_weight=10" in command) == (peer == "quest")
+            assert f"--dataset.root={work / f'kt_1shots_seed{seed}'}" in command and f"--seed={seed}" in command
+            # The fine-tuning's curve: both its epochs (a fine-tuned quest has no tokenizer stage left).
+            assert list(runs[seed]["curve"]) == ["1.0", "2.0"]
+    assert not list((work / "kt_quick").glob("*_pretrained/checkpoints/*/kt_eval_*.json"))  # not evaluated
+    assert "Transfer: each peer is pretrained once as above" in (tmp_path / "kt.md").read_text()
+    evaluations = sorted((work / "kt_quick").rglob("kt_eval_*.json"))
+    stamps = [p.stat().st_mtime_ns for p in evaluations]
+    subprocess.run([sys.executable, "-c", script, *args], check=True, capture_output=True, timeout=900)
+    assert [p.stat().st_mtime_ns for p in sorted((work / "kt_quick").rglob("kt_eval_*.json"))] == stamps
+
+
 def test_vqbet_goal_metrics_cap_the_count_at_the_demonstrations_goals():
     """VQ-BeT's expected goals is the sum of p1..p4 (paper Tables 2 and 9: 1.00 + 0.98 + 0.91 + 0.77 = 3.66); a
     fifth kitchen task counts as the fourth."""
@@ -252,7 +291,7 @@ def test_a_few_shot_variant_runs_for_the_peer_it_names_only():
     checkpoint = Path("run/pretrained_model")
     assert bench.finetune_args("quest_vqbet", checkpoint) == [f"--policy.path={checkpoint}"]
     assert bench.finetune_args("quest_vqbet", checkpoint, "no_offset_loss")[1:] == ["--policy.offset_loss_weight=0"]
-    assert bench.finetune_args("quest_history5", checkpoint)[1:] == list(bench.QUEST_FINETUNE)
+    assert bench.finetune_args("quest_history5", checkpoint)[1:] == list(bench.harness.QUEST_FINETUNE)
     assert bench.finetune_args("quest", checkpoint, "no_decoder_l1")[1:] == []
 
 
@@ -655,3 +694,26 @@ def test_the_libero_spec_evaluates_the_tasks_and_camera_size_it_records():
     assert env.observation_height == env.observation_width == ENV_DEFAULTS["libero"].image_size
     assert spec.episode_length == ENV_DEFAULTS["libero"].episode_length and env.init_states
     assert spec.metrics.key == "success" and spec.target_peer == "quest"
+
+
+def test_the_libero_transfer_spec_fine_tunes_on_held_out_tasks_it_never_pretrains_on():
+    """QueST's protocol at a CPU's size: pretrained on tasks 0-7, evaluated on 8 and 9 (the only tasks its shots
+    and its env hold), each seed's shots recorded from scenes apart from the other seeds'; quest fine-tunes as the
+    authors' LIBERO recipe."""
+    sys.path.insert(0, str(BENCHMARKS))
+    import harness
+    import libero_multitask
+    import libero_transfer
+    from suite import Transfer
+
+    spec = libero_transfer.SPECS["libero_spatial_transfer"]
+    pretrained, held_out = spec.recipe["task_ids"], spec.transfer.recipe["task_ids"]
+    assert len(pretrained) == 8 and len(held_out) == 2 and not set(pretrained) & set(held_out)
+    assert spec.env(spec.episode_length).task_ids == held_out == list(spec.metrics.tasks)
+    assert spec.transfer.recipe["suite"] == spec.recipe["suite"] == spec.env(1).task
+    assert spec.peers == libero_multitask.PEERS and spec.transfer.flags == {"quest": harness.QUEST_FINETUNE}
+    budget = spec.modes["quick"]
+    assert budget.shots == 5 and budget.finetune_epochs > 0
+    # lerobot-quest-generate's libero reset seeds are 10^6 + seed + i: the seeds' shots never share a scene.
+    starts = [Transfer.shot_seed(seed) for seed in range(budget.seeds)]
+    assert all(b - a >= budget.shots for a, b in zip([0, *starts], starts))
