@@ -248,24 +248,28 @@ def quickstart(files: list[dict]) -> Cells:
 
 
 def suite_columns(summary: dict, found: dict, stand_ins: dict[str, tuple[str, str]],
-                  shown: Callable[[dict], str]) -> tuple[dict[str, str], list[str], list[str]]:
+                  shown: Callable[[dict], str]) -> tuple[dict[str, str], list[str], dict[str, dict], str]:
     """A benchmarks/suite.py row's columns of ours from its results file's `summary`, a column it lacks from the
     ablation `stand_ins` names (column -> (ablation, what it changes)) where `found` (peer -> (file, aggregate), the
-    row's further files) has it; also the peers measured nowhere and which stand-ins were used, for the footnote."""
+    row's further files) has it. Also the peers measured nowhere, the stand-ins used (ablation -> aggregate) and
+    the footnote's sentence saying where they come from."""
+    used = {column: ablation for column, (ablation, _) in stand_ins.items()
+            if column not in summary and ablation in found}
+
     def cell(column: str) -> str:
         if column in summary:
             return shown(summary[column])
-        if column in stand_ins and stand_ins[column][0] in found:
-            ablation, change = stand_ins[column]
-            return shown(found[ablation][1]) + (f" ({change})" if change else "")
+        if column in used:
+            change = stand_ins[column][1]
+            return shown(found[used[column]][1]) + (f" ({change})" if change else "")
         return NONE
 
     cells = {column: cell(column) for column in ("quest", "quest_offset", "quest_vqbet")}
-    measured = {column for column, value in cells.items() if value != NONE} | set(summary)
-    missing = [peer for peer in ("quest", "quest_vqbet", "diffusion", "act") if peer not in measured]
-    used = [f"{column}: `{found[ablation][0]['meta']['spec']}_{ablation}.json`, the `{ablation}` ablation"
-            for column, (ablation, _) in stand_ins.items() if column not in summary and ablation in found]
-    return cells, missing, used
+    missing = [peer for peer in ("quest", "quest_vqbet", "diffusion", "act") if peer not in {*summary, *used}]
+    sources = [f"{column}: `{found[ablation][0]['meta']['spec']}_{ablation}.json`, the `{ablation}` ablation"
+               for column, ablation in used.items()]
+    note = f" {'; '.join(sources)}, at the same budget and evaluation episodes." if sources else ""
+    return cells, missing, {ablation: found[ablation][1] for ablation in used.values()}, note
 
 
 def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
@@ -287,7 +291,7 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
         def shown(agg: dict) -> str:
             return seeds_cell(agg, "goals", 2)
 
-        cells, missing, used = suite_columns(summary, found, stand_ins, shown)
+        cells, missing, _, used = suite_columns(summary, found, stand_ins, shown)
         lerobot = [peer for peer in ("diffusion", "act") if peer in summary]
         best = max(lerobot, key=lambda peer: summary[peer]["goals"], default=None)
         mentioned = [f"`{ablation}` ({change}) {shown(found[ablation][1])}"
@@ -299,7 +303,7 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
             seeds=f"{len(meta['trained_seeds'])} × {meta['episodes']}",
             note=f"`{meta['spec']}.json`: expected {unit} completed of 4, {what}; mean ± std over the seeds a file "
                  "trained (the seeds column: the presets')."
-                 + (f" {'; '.join(used)}, at the same budget and evaluation episodes." if used else "")
+                 + used
                  + (f" Ablations at the same budget ([every run](docs/benchmarks/kitchen_ant.md#every-run)): "
                     f"{', '.join(mentioned)}." if mentioned else "")
                  + (f" Not run yet: {', '.join(missing)}." if missing else ""))
@@ -321,13 +325,11 @@ def task_success(paper_demos: int, paper_epochs: int, what: str,
         def shown(agg: dict) -> str:
             return seeds_cell(agg, "success", 1)
 
-        cells, missing, used = suite_columns(summary, found, stand_ins, shown)
+        cells, missing, stood_in, used = suite_columns(summary, found, stand_ins, shown)
         lerobot = [peer for peer in ("diffusion", "act") if peer in summary]
         best = max(lerobot, key=lambda peer: summary[peer]["success"], default=None)
-        shown_runs = [*summary.items(), *((ablation, found[ablation][1]) for column, (ablation, _) in stand_ins.items()
-                                          if column not in summary and ablation in found)]
         per_task = "; ".join(f"{peer} " + ", ".join(f"{task} {rate:.0f}" for task, rate in agg["per_task"].items())
-                             for peer, agg in shown_runs)
+                             for peer, agg in {**summary, **stood_in}.items())
         tasks = len(meta["recipe"]["task_ids"])
         return Cells(
             **cells, peer=f"{best} {shown(summary[best])}" if best else NONE,
@@ -335,8 +337,7 @@ def task_success(paper_demos: int, paper_epochs: int, what: str,
                    f"{tasks} tasks",
             seeds=f"{len(meta['trained_seeds'])} × {tasks} tasks × {meta['episodes']}",
             note=f"`{meta['spec']}.json`: success % (the env's own), the mean over {tasks} tasks, {what}; per task: "
-                 f"{per_task}." + (f" {'; '.join(used)}, at the same budget and evaluation episodes." if used else "")
-                 + (f" Not run yet: {', '.join(missing)}." if missing else ""))
+                 f"{per_task}." + used + (f" Not run yet: {', '.join(missing)}." if missing else ""))
     return read
 
 

@@ -369,15 +369,15 @@ def shots(spec: Spec, budget: Budget, seed: int, work_dir: Path) -> Path:
                           workers=budget.record_workers)[0]
 
 
-def run_peer(spec: Spec, peer: str, seed: int, data: Path, work: Path, budget: Budget, spe: int) -> dict:
+def run_peer(spec: Spec, peer: str, seed: int, data: Path, work: Path, budget: Budget, spe: int,
+             shot_data: Path | None = None) -> dict:
     """One seed of a peer: trained (a transfer spec: its pretraining, seed 0, shared by its seeds, then fine-tuned
-    on the seed's shots) and evaluated at its curve checkpoints."""
+    on the seed's `shot_data`) and evaluated at its curve checkpoints."""
     out = run_dir(spec, peer, seed, work)
     if spec.transfer is None:
         trained = train_peer(spec, peer, seed, data, out, budget, spe)
         return {"train": vars(trained), **evaluated(spec, peer, out, budget, spe)}
     pretrained = train_peer(spec, peer, 0, data, work / f"{trained_as(spec, peer)}_pretrained", budget, spe)
-    shot_data = shots(spec, budget, seed, work.parent)
     shot_spe = harness.steps_per_epoch(shot_data, budget.batch_size)
     total = budget.finetune_epochs * shot_spe
     print(f"... {peer} seed {seed}: {budget.shots}-shot fine-tuning, {budget.finetune_epochs} epochs, {total} steps",
@@ -546,7 +546,8 @@ def main(specs: dict[str, Spec], doc: str) -> None:
                     curve(spec, peer, out, budget,
                           harness.steps_per_epoch(shot_data[seed], budget.batch_size) if shot_data else spe)
                 continue
-            results.setdefault(peer, {})[seed] = run_peer(spec, peer, seed, data, work, budget, spe)
+            results.setdefault(peer, {})[seed] = run_peer(spec, peer, seed, data, work, budget, spe,
+                                                          shot_data.get(seed))
     if args.evaluate_saved:
         return
     summary = {peer: spec.metrics.aggregate(runs) for peer, runs in results.items()}
