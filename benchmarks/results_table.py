@@ -247,14 +247,34 @@ def quickstart(files: list[dict]) -> Cells:
                f"{stages}), peak memory {result['peak_rss_gb']:.2f} GB.")
 
 
-def suite_columns(summary: dict, found: dict, stand_ins: dict[str, tuple[str, str]],
-                  shown: Callable[[dict], str]) -> tuple[dict[str, str], list[str], dict[str, dict], str]:
-    """A benchmarks/suite.py row's columns of ours from its results file's `summary`, a column it lacks from the
-    ablation `stand_ins` names (column -> (ablation, what it changes)) where `found` (peer -> (file, aggregate), the
-    row's further files) has it. Also the peers measured nowhere, the stand-ins used (ablation -> aggregate) and
-    the footnote's sentence saying where they come from."""
+@dataclass(frozen=True)
+class SuiteColumns:
+    """What a benchmarks/suite.py row shows of its results file (and of its further files' ablations)."""
+
+    meta: dict
+    summary: dict  # peer -> its aggregate over seeds
+    found: dict[str, tuple[dict, dict]]  # the further files' peers and ablations -> (their file, their aggregate)
+    shown: Callable[[dict], str]  # an aggregate's cell
+    cells: dict[str, str]  # our columns
+    best: str | None  # LeRobot's best peer by the headline number (None: none was run)
+    missing: list[str]  # the peers measured nowhere
+    stood_in: dict[str, dict]  # the stand-ins used: ablation -> aggregate
+    note: str  # the footnote's sentence saying where the stand-ins come from ("": none used)
+
+
+def suite_columns(files: list[dict], key: str, digits: int,
+                  stand_ins: dict[str, tuple[str, str]]) -> SuiteColumns:
+    """A row's columns of ours from its first file's `summary` (`key` its headline number, shown to `digits`), a
+    column it lacks from the ablation `stand_ins` names (column -> (ablation, what it changes)) where one of the
+    row's further files has it."""
+    data, *ablations = files
+    summary = data["summary"]
+    found = {peer: (f, runs) for f in ablations for peer, runs in f["summary"].items()}
     used = {column: ablation for column, (ablation, _) in stand_ins.items()
             if column not in summary and ablation in found}
+
+    def shown(agg: dict) -> str:
+        return seeds_cell(agg, key, digits)
 
     def cell(column: str) -> str:
         if column in summary:
@@ -264,12 +284,16 @@ def suite_columns(summary: dict, found: dict, stand_ins: dict[str, tuple[str, st
             return shown(found[used[column]][1]) + (f" ({change})" if change else "")
         return NONE
 
-    cells = {column: cell(column) for column in ("quest", "quest_offset", "quest_vqbet")}
-    missing = [peer for peer in ("quest", "quest_vqbet", "diffusion", "act") if peer not in {*summary, *used}]
+    lerobot = [peer for peer in ("diffusion", "act") if peer in summary]
     sources = [f"{column}: `{found[ablation][0]['meta']['spec']}_{ablation}.json`, the `{ablation}` ablation"
                for column, ablation in used.items()]
-    note = f" {'; '.join(sources)}, at the same budget and evaluation episodes." if sources else ""
-    return cells, missing, {ablation: found[ablation][1] for ablation in used.values()}, note
+    return SuiteColumns(
+        meta=data["meta"], summary=summary, found=found, shown=shown,
+        cells={column: cell(column) for column in ("quest", "quest_offset", "quest_vqbet")},
+        best=max(lerobot, key=lambda peer: summary[peer][key], default=None),
+        missing=[peer for peer in ("quest", "quest_vqbet", "diffusion", "act") if peer not in {*summary, *used}],
+        stood_in={ablation: found[ablation][1] for ablation in used.values()},
+        note=f" {'; '.join(sources)}, at the same budget and evaluation episodes." if sources else "")
 
 
 def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
@@ -284,29 +308,21 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
     stand_ins, mentions = stand_ins or {}, mentions or {}
 
     def read(files: list[dict]) -> Cells:
-        data, *ablations = files
-        meta, summary = data["meta"], data["summary"]
-        found = {peer: (f, runs) for f in ablations for peer, runs in f["summary"].items()}
-
-        def shown(agg: dict) -> str:
-            return seeds_cell(agg, "goals", 2)
-
-        cells, missing, _, used = suite_columns(summary, found, stand_ins, shown)
-        lerobot = [peer for peer in ("diffusion", "act") if peer in summary]
-        best = max(lerobot, key=lambda peer: summary[peer]["goals"], default=None)
-        mentioned = [f"`{ablation}` ({change}) {shown(found[ablation][1])}"
-                     for ablation, change in mentions.items() if ablation in found]
+        row = suite_columns(files, "goals", 2, stand_ins)
+        meta = row.meta
+        mentioned = [f"`{ablation}` ({change}) {row.shown(row.found[ablation][1])}"
+                     for ablation, change in mentions.items() if ablation in row.found]
         return Cells(
-            **cells, peer=f"{best} {summary[best]['goals']:.2f}" if best else NONE,
+            **row.cells, peer=f"{row.best} {row.summary[row.best]['goals']:.2f}" if row.best else NONE,
             budget=f"{meta['epochs']} of {paper_epochs:,} epochs, {meta['demos']}"
                    + (f" of {paper_demos} demos" if paper_demos else " demos"),
             seeds=f"{len(meta['trained_seeds'])} × {meta['episodes']}",
             note=f"`{meta['spec']}.json`: expected {unit} completed of 4, {what}; mean ± std over the seeds a file "
                  "trained (the seeds column: the presets')."
-                 + used
+                 + row.note
                  + (f" Ablations at the same budget ([every run](docs/benchmarks/kitchen_ant.md#every-run)): "
                     f"{', '.join(mentioned)}." if mentioned else "")
-                 + (f" Not run yet: {', '.join(missing)}." if missing else ""))
+                 + (f" Not run yet: {', '.join(row.missing)}." if row.missing else ""))
     return read
 
 
@@ -318,26 +334,18 @@ def task_success(paper_demos: int, paper_epochs: int, what: str,
     stand_ins = stand_ins or {}
 
     def read(files: list[dict]) -> Cells:
-        data, *ablations = files
-        meta, summary = data["meta"], data["summary"]
-        found = {peer: (f, runs) for f in ablations for peer, runs in f["summary"].items()}
-
-        def shown(agg: dict) -> str:
-            return seeds_cell(agg, "success", 1)
-
-        cells, missing, stood_in, used = suite_columns(summary, found, stand_ins, shown)
-        lerobot = [peer for peer in ("diffusion", "act") if peer in summary]
-        best = max(lerobot, key=lambda peer: summary[peer]["success"], default=None)
+        row = suite_columns(files, "success", 1, stand_ins)
+        meta = row.meta
         per_task = "; ".join(f"{peer} " + ", ".join(f"{task} {rate:.0f}" for task, rate in agg["per_task"].items())
-                             for peer, agg in {**summary, **stood_in}.items())
+                             for peer, agg in {**row.summary, **row.stood_in}.items())
         tasks = len(meta["recipe"]["task_ids"])
         return Cells(
-            **cells, peer=f"{best} {shown(summary[best])}" if best else NONE,
+            **row.cells, peer=f"{row.best} {row.shown(row.summary[row.best])}" if row.best else NONE,
             budget=f"{meta['demos']} of {paper_demos} demos a task, {meta['epochs']} of {paper_epochs} epochs, "
                    f"{tasks} tasks",
             seeds=f"{len(meta['trained_seeds'])} × {tasks} tasks × {meta['episodes']}",
             note=f"`{meta['spec']}.json`: success % (the env's own), the mean over {tasks} tasks, {what}; per task: "
-                 f"{per_task}." + used + (f" Not run yet: {', '.join(missing)}." if missing else ""))
+                 f"{per_task}." + row.note + (f" Not run yet: {', '.join(row.missing)}." if row.missing else ""))
     return read
 
 
