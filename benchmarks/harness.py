@@ -258,7 +258,10 @@ def record(settings: dict, root: Path, workers: int = 1) -> tuple[Path, str | No
         report, start = ExpertReport(), time.perf_counter()
         generate(GenerateConfig(**settings, root=root, repo_id=f"local/{root.name}", overwrite=True,
                                 workers=workers), report)
-        expert = f"{report}, recorded in {(time.perf_counter() - start) / 60:.1f} min" if report.attempts else None
+        minutes = (time.perf_counter() - start) / 60
+        took = (f"recorded in {minutes:.1f} min" if report.played == report.attempts else
+                f"{report.played} of its attempts played in {minutes:.1f} min, the others kept from earlier calls")
+        expert = f"{report}, {took}" if report.attempts else None
         marker.write_text(json.dumps({"settings": settings, "expert": expert}))
         return root, expert
 

@@ -68,10 +68,11 @@ def test_a_stopped_recording_resumes_from_its_finished_attempts(tmp_path):
     [next(first) for _ in range(3)]
     first.close()  # stopped after 3 episodes: their attempts (failed ones included) are kept
     before = played(tmp_path / "played.log")
-    seeds, _ = record(tmp_path, 6)
+    seeds, report = record(tmp_path, 6)
     assert seeds == expected(6)
     again = played(tmp_path / "played.log")[len(before):]
     assert not set(again) & set(before)  # nothing played twice
+    assert report.played == len(again) and report.attempts == len(before) + len(again)  # the reused ones counted
     stored = AttemptStore(tmp_path / "attempts", {"env": "test"}).load(seeds[0])
     assert stored.success and len(stored.frames) == 3 + seeds[0] % 4 and stored.frames[0]["task"] == "task"
 
@@ -83,7 +84,7 @@ def test_worker_processes_keep_the_same_episodes(tmp_path):
     serial, _ = record(tmp_path / "one", 4)
     parallel, report = record(tmp_path / "two", 4, workers=2)
     assert parallel == serial == expected(4)
-    assert report.attempts == serial[-1] - TRAIN_SEED_OFFSET + 1
+    assert report.attempts == report.played == serial[-1] - TRAIN_SEED_OFFSET + 1
     # At most one attempt per worker past the last one needed.
     assert len(played(tmp_path / "two" / "played.log")) <= report.attempts + 2
 

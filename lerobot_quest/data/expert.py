@@ -71,13 +71,15 @@ class ExpertReport:
 
     score: str = "score"
     attempts: int = 0
+    played: int = 0  # of the attempts, those this call played (the others a resumed recording had kept)
     successes: int = 0
     score_sum: float = 0.0
     orders: list[list[int]] = field(default_factory=list)  # of the kept episodes
     kept_seeds: list[int] = field(default_factory=list)  # their reset seeds, in the dataset's episode order
 
-    def add(self, attempt: Attempt, kept: bool, reset_seed: int | None = None) -> None:
+    def add(self, attempt: Attempt, kept: bool, reset_seed: int | None = None, played: bool = True) -> None:
         self.attempts += 1
+        self.played += int(played)
         self.successes += int(attempt.success)
         self.score_sum += attempt.score
         if kept:
@@ -88,6 +90,7 @@ class ExpertReport:
     def merge(self, other: ExpertReport) -> None:
         """Add the attempts of another recording (another task's) to this report."""
         self.attempts += other.attempts
+        self.played += other.played
         self.successes += other.successes
         self.score_sum += other.score_sum
         self.orders += other.orders
@@ -202,10 +205,10 @@ def expert_episodes(make_expert: Callable[[], EpisodeExpert], n_episodes: int, s
         logging.info("resuming: %d finished attempts kept in %s", reused, store.folder)
     progress = tqdm(total=n_episodes, desc=desc, unit="ep")
     kept = 0
-    for reset_seed, attempt in _attempts_in_order(make_expert, first, limit, store, workers,
-                                                  lambda: n_episodes - kept):
+    for reset_seed, attempt, played in _attempts_in_order(make_expert, first, limit, store, workers,
+                                                          lambda: n_episodes - kept):
         keep = attempt.success and attempt.frames is not None
-        report.add(attempt, keep, reset_seed)
+        report.add(attempt, keep, reset_seed, played)
         if keep:
             kept += 1
             progress.update(1)
@@ -219,19 +222,20 @@ def expert_episodes(make_expert: Callable[[], EpisodeExpert], n_episodes: int, s
 
 
 def _attempts_in_order(make_expert: Callable[[], EpisodeExpert], first: int, limit: int, store: AttemptStore,
-                       workers: int, still_needed: Callable[[], int]) -> Iterator[tuple[int, Attempt]]:
-    """Attempts first, first + 1, ... in seed order, from the store or played (and stored); at most `workers`
-    played at once, and never more in flight than are still needed."""
+                       workers: int, still_needed: Callable[[], int]) -> Iterator[tuple[int, Attempt, bool]]:
+    """Attempts first, first + 1, ... in seed order, from the store or played (and stored), each with whether it
+    was played; at most `workers` played at once, and never more in flight than are still needed."""
     if workers <= 1:
         expert = None
         try:
             for reset_seed in range(first, first + limit):
                 attempt = store.load(reset_seed)
-                if attempt is None:
+                played = attempt is None
+                if played:
                     expert = expert or make_expert()
                     attempt = expert.attempt(reset_seed)
                     store.save(reset_seed, attempt)
-                yield reset_seed, attempt
+                yield reset_seed, attempt, played
         finally:
             if expert is not None:
                 expert.close()
@@ -245,12 +249,13 @@ def _attempts_in_order(make_expert: Callable[[], EpisodeExpert], first: int, lim
                 if not store.path(submitted).is_file():
                     pending[submitted] = pool.apply_async(_run_attempt, (submitted,))
                 submitted += 1
-            if reset_seed in pending:
+            played = reset_seed in pending
+            if played:
                 attempt = pending.pop(reset_seed).get()
                 store.save(reset_seed, attempt)
             else:
                 attempt = store.load(reset_seed)
                 if attempt is None:  # not submitted: fewer were needed when its turn came to be submitted
-                    attempt = pool.apply(_run_attempt, (reset_seed,))
+                    played, attempt = True, pool.apply(_run_attempt, (reset_seed,))
                     store.save(reset_seed, attempt)
-            yield reset_seed, attempt
+            yield reset_seed, attempt, played
