@@ -57,7 +57,7 @@ class Cells:
 class Row:
     label: str  # Markdown, linking the write-up (paths from the repository root: README.md and BENCHMARKS.md sit there)
     files: tuple[str, ...]  # under the results dir
-    read: Callable[[list[dict]], Cells]  # the loaded files, in `files` order
+    read: Callable[[list[dict]], Cells]  # the loaded files (each with its name under "file"), in `files` order
     paper: str = NONE
 
 
@@ -251,6 +251,7 @@ def quickstart(files: list[dict]) -> Cells:
 class SuiteColumns:
     """What a benchmarks/suite.py row shows of its results file (and of its further files' ablations)."""
 
+    file: str  # the row's first file, whose peers the columns show
     meta: dict
     summary: dict  # peer -> its aggregate over seeds
     found: dict[str, tuple[dict, dict]]  # the further files' peers and ablations -> (their file, their aggregate)
@@ -285,10 +286,10 @@ def suite_columns(files: list[dict], key: str, digits: int,
         return NONE
 
     lerobot = [peer for peer in ("diffusion", "act") if peer in summary]
-    sources = [f"{column}: `{found[ablation][0]['meta']['spec']}_{ablation}.json`, the `{ablation}` ablation"
+    sources = [f"{column}: `{found[ablation][0]['file']}`, the `{ablation}` ablation"
                for column, ablation in used.items()]
     return SuiteColumns(
-        meta=data["meta"], summary=summary, found=found, shown=shown,
+        file=data["file"], meta=data["meta"], summary=summary, found=found, shown=shown,
         cells={column: cell(column) for column in ("quest", "quest_offset", "quest_vqbet")},
         best=max(lerobot, key=lambda peer: summary[peer][key], default=None),
         missing=[peer for peer in ("quest", "quest_vqbet", "diffusion", "act") if peer not in {*summary, *used}],
@@ -317,7 +318,7 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
             budget=f"{meta['epochs']} of {paper_epochs:,} epochs, {meta['demos']}"
                    + (f" of {paper_demos} demos" if paper_demos else " demos"),
             seeds=f"{len(meta['trained_seeds'])} × {meta['episodes']}",
-            note=f"`{meta['spec']}.json`: expected {unit} completed of 4, {what}; mean ± std over the seeds a file "
+            note=f"`{row.file}`: expected {unit} completed of 4, {what}; mean ± std over the seeds a file "
                  "trained (the seeds column: the presets')."
                  + row.note
                  + (f" Ablations at the same budget ([every run](docs/benchmarks/kitchen_ant.md#every-run)): "
@@ -328,9 +329,9 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
 
 def task_success(paper_demos: int, paper_epochs: int, what: str,
                  stand_ins: dict[str, tuple[str, str]] | None = None) -> Callable[[list[dict]], Cells]:
-    """A benchmarks/suite.py results file of TaskSuccess (LIBERO): the success rate, the mean over its tasks, at the
-    last checkpoint, mean ± std over the seeds trained; `what` says what was recorded and observed, `stand_ins` as
-    `multigoal`'s."""
+    """A benchmarks/suite.py results file of TaskSuccess (LIBERO): the success rate, the mean over its evaluated
+    tasks, at the last checkpoint, mean ± std over the seeds trained; `what` says what was recorded and observed,
+    `stand_ins` as `multigoal`'s."""
     stand_ins = stand_ins or {}
 
     def read(files: list[dict]) -> Cells:
@@ -338,14 +339,14 @@ def task_success(paper_demos: int, paper_epochs: int, what: str,
         meta = row.meta
         per_task = "; ".join(f"{peer} " + ", ".join(f"{task} {rate:.0f}" for task, rate in agg["per_task"].items())
                              for peer, agg in {**row.summary, **row.stood_in}.items())
-        tasks = len(meta["recipe"]["task_ids"])
+        trained, evaluated = len(meta["recipe"]["task_ids"]), len(next(iter(row.summary.values()))["per_task"])
+        budget = f"{meta['demos']} of {paper_demos} demos a task, {meta['epochs']} of {paper_epochs} epochs, " \
+                 f"{trained} tasks"
         return Cells(
-            **row.cells, peer=f"{row.best} {row.shown(row.summary[row.best])}" if row.best else NONE,
-            budget=f"{meta['demos']} of {paper_demos} demos a task, {meta['epochs']} of {paper_epochs} epochs, "
-                   f"{tasks} tasks",
-            seeds=f"{len(meta['trained_seeds'])} × {tasks} tasks × {meta['episodes']}",
-            note=f"`{meta['spec']}.json`: success % (the env's own), the mean over {tasks} tasks, {what}; per task: "
-                 f"{per_task}." + row.note + (f" Not run yet: {', '.join(row.missing)}." if row.missing else ""))
+            **row.cells, peer=f"{row.best} {row.shown(row.summary[row.best])}" if row.best else NONE, budget=budget,
+            seeds=f"{len(meta['trained_seeds'])} × {evaluated} tasks × {meta['episodes']}",
+            note=f"`{row.file}`: success % (the env's own), the mean over {evaluated} tasks, {what}; per "
+                 f"task: {per_task}." + row.note + (f" Not run yet: {', '.join(row.missing)}." if row.missing else ""))
     return read
 
 
@@ -403,7 +404,7 @@ def table(results_dir: Path) -> str:
     lines = ["| | " + " | ".join(COLUMNS) + " |", "|---" * (len(COLUMNS) + 1) + "|"]
     notes = []
     for number, row in enumerate(ROWS, start=1):
-        files = [json.loads((results_dir / name).read_text()) for name in row.files]
+        files = [{"file": name, **json.loads((results_dir / name).read_text())} for name in row.files]
         cells = row.read(files)
         values = (cells.quest, cells.quest_offset, cells.quest_vqbet, cells.peer, row.paper, cells.budget,
                   cells.seeds, checkout(files))
