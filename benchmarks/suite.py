@@ -471,7 +471,9 @@ def markdown(spec: Spec, meta: dict, budget: Budget, demos: dict, results: dict,
     epochs = sorted({e for runs in results.values() for r in runs.values() for e in r["curve"]})
     lines += harness.md_table(["epochs", *results], [[e, *(mean_at(runs, e) for runs in results.values())]
                                                      for e in epochs])
-    lines += ["", "## Targets", ""] + harness.md_table(["target", "measured", "met"], targets(spec, summary)) + [""]
+    checked = targets(spec, summary)
+    lines += ["", "## Targets", "", *(harness.md_table(["target", "measured", "met"], checked) if checked else
+                                      ["None can be checked: each needs a peer this call did not run."]), ""]
     return "\n".join(lines)
 
 
