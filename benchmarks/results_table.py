@@ -397,10 +397,11 @@ ROWS = (
         "89.5 (QueST, Table 10, LIBERO-90)"),
     Row("[LIBERO-spatial 5-shot, 2 held-out tasks, cameras]"
         "(docs/benchmarks/libero.md#transfer-pretrained-on-8-tasks-5-shot-on-the-other-2) (%)",
-        ("libero_spatial_transfer_quest_offset.json",),
+        ("libero_spatial_transfer.json", "libero_spatial_transfer_quest_offset.json"),
         task_success(50, 120, "pretrained on our expert's demonstrations of tasks 0-7 on sampled layouts, fine-tuned "
                      "on 5 of each held-out task recorded for the seed, both 128x128 cameras + the 8-d state, "
-                     "evaluated on LIBERO's shipped init states", paper_finetune_epochs=100),
+                     "evaluated on LIBERO's shipped init states", {"quest_offset": ("quest_offset", "")},
+                     paper_finetune_epochs=100),
         "67.3 (QueST, Table 8, LIBERO-LONG)"),
 )
 
