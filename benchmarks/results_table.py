@@ -345,6 +345,8 @@ def task_success(paper_demos: int, paper_epochs: int, what: str,
         budget = f"{meta['demos']} of {paper_demos} demos a task, {meta['epochs']} of {paper_epochs} epochs, " \
                  f"{trained} tasks"
         if meta.get("shots"):
+            if paper_finetune_epochs is None:
+                raise ValueError(f"{row.file} is a transfer's results file: its row needs paper_finetune_epochs")
             budget = (f"{meta['shots']} shots a task, {meta['finetune_epochs']} of {paper_finetune_epochs} fine-tuning "
                       f"epochs, {evaluated} tasks; pretrained on {budget}")
         return Cells(

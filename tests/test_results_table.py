@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "benchmarks" / "results_table.py"
 
@@ -64,3 +66,14 @@ def test_a_missing_marker_is_refused_naming_the_file(tmp_path: Path):
     readme.write_text("# no table here\n")
     proc = run("--check", "--readme", str(readme))
     assert proc.returncode != 0 and str(readme) in proc.stderr
+
+
+def test_a_transfer_file_read_without_the_papers_fine_tuning_epochs_is_refused_naming_it():
+    sys.path.insert(0, str(SCRIPT.parent))
+    import results_table
+
+    name = "libero_spatial_transfer.json"
+    files = [{"file": name, **json.loads((SCRIPT.parent / "results" / name).read_text())}]
+    read = results_table.task_success(50, 120, "what was recorded")
+    with pytest.raises(ValueError, match=f"{name}.*paper_finetune_epochs"):
+        read(files)
