@@ -155,14 +155,17 @@ def set_aside(output_dir: Path, *files: Path) -> None:
 
 
 def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, batch_size: int, seed: int,
-          log_freq: int = 50, save_freq: int | None = None, num_workers: int = 0) -> TrainResult:
+          log_freq: int = 50, save_freq: int | None = None, num_workers: int = 0,
+          resume_every: int | None = None) -> TrainResult:
     """One `lerobot-train` run (checkpoints every `save_freq` steps, default: the last only); its full log is
     kept beside `output_dir` as `<name>.train.log`. In a kept `--work-dir`, a finished run of the same command
     is reused, and an interrupted one (a benchmark longer than a session) resumes from its last checkpoint with
     `lerobot-train --resume=true`, whose data order and RNG state make it the run an uninterrupted one would
     have been. A run of another command (an edited preset, another budget under the same name) is started
     again, and the finished or interrupted one it replaces is moved to `<name>.replaced/` (the previous one there
-    removed) rather than deleted: hours of training are not lost to a changed flag."""
+    removed) rather than deleted: hours of training are not lost to a changed flag. `resume_every` saves more
+    often, only to resume from: it is not part of the command a run is known by, so a finished run saved at
+    `save_freq` alone is reused by a call that adds it (a curve evaluates the `save_freq` checkpoints only)."""
     checkpoint = output_dir / "checkpoints" / "last" / "pretrained_model"
     log_path = output_dir.parent / f"{output_dir.name}.train.log"
     record = output_dir.parent / f"{output_dir.name}.result.json"
@@ -172,6 +175,11 @@ def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, b
            f"--batch_size={batch_size}", f"--save_freq={save_freq or steps}", f"--log_freq={log_freq}",
            f"--num_workers={num_workers}",
            f"--seed={seed}", "--wandb.enable=false", "--policy.device=cpu", "--policy.push_to_hub=false"]
+    if resume_every and save_freq and save_freq % resume_every:
+        raise ValueError(f"resume_every={resume_every} must divide save_freq={save_freq}: lerobot-train saves at "
+                         "one frequency, and the checkpoints every save_freq steps must be among them")
+    executed = [f"--save_freq={resume_every}" if arg.startswith("--save_freq=") and resume_every else arg
+                for arg in cmd]
     inputs = input_digests(policy_args)
     with claimed(output_dir):
         if record.is_file() and checkpoint.is_dir():
@@ -193,7 +201,8 @@ def train(policy_args: list[str], dataset: Path, output_dir: Path, steps: int, b
                 set_aside(output_dir, record, under_way, log_path)
             elif output_dir.exists():  # stopped before its first checkpoint
                 shutil.rmtree(output_dir)
-            progress, run, mode = {"command": cmd, "inputs": inputs, "wall_s": 0.0, "resumed_from": []}, cmd, "w"
+            progress = {"command": cmd, "inputs": inputs, "wall_s": 0.0, "resumed_from": []}
+            run, mode = executed, "w"
         before, start = progress["wall_s"], time.perf_counter()
         with open(log_path, mode) as log:
             proc = subprocess.Popen(run, stdout=log, stderr=subprocess.STDOUT, env=ENV, preexec_fn=die_with_parent)

@@ -28,7 +28,7 @@ PRETRAIN_TASKS, HELD_OUT = tuple(range(8)), (8, 9)
 # 10 demonstrations a pretraining task (80, ~11k frames: 6 epochs are ~2,100 updates), 5 a held-out task per seed.
 MODES = {"quick": Budget(demos=10, epochs=6, tokenizer_epochs=2, batch_size=32, episodes=10, curve_every=0,
                          seeds=3, eval_batch=5, save_every=2, record_workers=2, num_workers=0, shots=5,
-                         finetune_epochs=20)}
+                         finetune_epochs=20, finetune_save_every=5)}
 # QueST paper, Table 8 (LIBERO-90 -> LIBERO-LONG, 5-shot): the mean of its per-task success rates, in % (ACT: of
 # the 8 tasks it reports).
 PAPER = {"QueST": 67.3, "VQ-BeT": 36.5, "Diffusion Policy": 53.3, "ACT": 42.0}

@@ -58,6 +58,7 @@ class Budget:
     eval_length: int = 0  # steps of an evaluation episode (0: the recording's; less only for a smoke test)
     shots: int = 0  # a transfer spec's demonstrations per held-out task (recorded per fine-tuning seed)
     finetune_epochs: int = 0  # a transfer spec's fine-tuning epochs of its shots
+    finetune_save_every: int = 0  # epochs between fine-tuning checkpoints kept to resume from (0: the last only)
 
 
 def _loaded_columns(root: Path) -> dict[str, np.ndarray]:
@@ -385,7 +386,7 @@ def run_peer(spec: Spec, peer: str, seed: int, data: Path, work: Path, budget: B
     flags = spec.transfer.flags.get(base_peer(spec, peer), ())
     tuned = harness.train([f"--policy.path={pretrained.checkpoint}", *flags], shot_data, out, total,
                           budget.batch_size, seed, save_freq=harness.save_freq(0, budget.curve_every, shot_spe),
-                          num_workers=budget.num_workers)
+                          num_workers=budget.num_workers, resume_every=budget.finetune_save_every * shot_spe or None)
     return {"pretrain": vars(pretrained), "train": vars(tuned), **evaluated(spec, peer, out, budget, shot_spe)}
 
 

@@ -537,7 +537,8 @@ def test_a_second_process_waits_for_a_claimed_result_then_reuses_it(tmp_path):
 def test_an_interrupted_run_resumes_from_its_last_checkpoint(metaworld_dataset, tmp_path, capsys):
     """A benchmark killed mid-run (a session's end) continues its lerobot-train run from the last checkpoint on
     the next call with the same command, to the weights and optimizer state of a run never interrupted; a
-    finished run is reused until the preset it includes changes, and then kept aside, not deleted."""
+    finished run is reused until the preset it includes changes, and then kept aside, not deleted. It resumes from
+    a checkpoint kept only for resuming (`resume_every`), and a call without them is the same run."""
     sys.path.insert(0, str(BENCHMARKS))
     import harness
 
@@ -545,7 +546,7 @@ def test_an_interrupted_run_resumes_from_its_last_checkpoint(metaworld_dataset, 
     preset.write_text("type: quest\ntokenizer_steps: 10\n")
     policy = [a for a in TINY_QUEST if not a.startswith(("--policy.type", "--policy.device", "--policy.push_to"))]
     args = dict(policy_args=[f"--policy=include {preset}", *policy], dataset=str(metaworld_dataset), steps=40,
-                batch_size=4, seed=7, save_freq=2)
+                batch_size=4, seed=7, resume_every=2)
     call = ("import json, pathlib, sys; sys.path.insert(0, {bench!r}); import harness; a = json.loads({args!r}); "
             "a['dataset'] = pathlib.Path(a['dataset']); harness.train(output_dir=pathlib.Path({out!r}), **a)")
     interrupted = tmp_path / "interrupted"
@@ -566,13 +567,18 @@ def test_an_interrupted_run_resumes_from_its_last_checkpoint(metaworld_dataset, 
     assert len(resumed.resumed_from) == 1 and 0 < resumed.resumed_from[0] < 40
     assert resumed.wall_s > under_way["wall_s"] and not (tmp_path / "interrupted.under_way.json").exists()
     assert (tmp_path / "interrupted.train.log").read_text().count("cfg.steps=") == 2  # both pieces' logs kept
-    uninterrupted = harness.train(output_dir=tmp_path / "uninterrupted", **args)
-    assert uninterrupted.resumed_from == ()
+    uninterrupted = harness.train(output_dir=tmp_path / "uninterrupted", **{**args, "resume_every": None})
+    assert uninterrupted.resumed_from == () and sorted(harness.checkpoints(tmp_path / "uninterrupted")) == [40]
+    assert sorted(harness.checkpoints(interrupted)) == list(range(2, 41, 2))
     assert_same_training_state(interrupted / "checkpoints" / "000040", tmp_path / "uninterrupted" / "checkpoints" /
                                "000040", f"resumed from step {resumed.resumed_from[0]}")
     capsys.readouterr()
     assert harness.train(output_dir=interrupted, **args).resumed_from == resumed.resumed_from
     assert "reusing the finished run" in capsys.readouterr().out
+    assert harness.train(output_dir=tmp_path / "uninterrupted", **args).resumed_from == ()  # saved less often
+    assert "reusing the finished run" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="resume_every=3 must divide save_freq=10"):
+        harness.train(output_dir=interrupted, **{**args, "save_freq": 10, "resume_every": 3})
     preset.write_text(preset.read_text() + "# a comment on the settings\n")  # the same settings: the same run
     assert harness.train(output_dir=interrupted, **args).resumed_from == resumed.resumed_from
     assert "reusing the finished run" in capsys.readouterr().out
