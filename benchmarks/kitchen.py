@@ -40,6 +40,10 @@ IMAGE_PEERS = {**PEERS, "diffusion": (*DIFFUSION, *CAMERA, "--policy.use_group_n
 # quick mode's epochs 8 and 10; does quest rise too?).
 MODES = {"quick": Budget(demos=200, epochs=10, tokenizer_epochs=2, batch_size=64, episodes=50, curve_every=4),
          "long": Budget(demos=200, epochs=30, tokenizer_epochs=2, batch_size=64, episodes=50, curve_every=10)}
+# Image Kitchen at a capped budget: rendering the camera costs ~100 ms a step (recording and evaluation alike) and
+# a camera frame through a ResNet-18 is most of an update, so a quarter of the demonstrations (the first 50 of the
+# state recording's reset seeds) at batch 32, and 20 evaluation episodes a checkpoint.
+IMAGE_MODES = {"quick": Budget(demos=50, epochs=10, tokenizer_epochs=2, batch_size=32, episodes=20, curve_every=5)}
 # VQ-BeT paper Table 2 (unconditional, 566 human demonstrations); Table 9: VQ-BeT's p4-entropy 4.07 (image 3.32) bits.
 PAPER = {"VQ-BeT": 3.66, "DiffusionPolicy-T": 3.44, "DiffusionPolicy-C": 2.62, "BeT": 3.07}
 PAPER_IMAGE = {"VQ-BeT": 2.98, "DiffusionPolicy-T": 3.01, "DiffusionPolicy-C": 3.11, "BeT": 2.48}
@@ -66,19 +70,19 @@ ABLATIONS = {"quest_vqbet_obs1": ("quest_vqbet", ("--policy.n_obs_steps=1",)),
 REPLAN = {f"{peer}_replan{k}": (peer, {"n_action_steps": k}) for peer in ("quest", "quest_offset") for k in (8, 16)}
 
 
-def spec(name: str, obs_type: str, peers: dict, paper: dict, title: str) -> Spec:
+def spec(name: str, obs_type: str, peers: dict, modes: dict, paper: dict, title: str) -> Spec:
     return Spec(name=name, title=title, recipe={"env": "kitchen", "obs_type": obs_type, "seed": 0},
                 episode_length=KITCHEN_EPISODE_LENGTH,
                 env=lambda length: KitchenEnvConfig(obs_type=obs_type, episode_length=length),
-                peers=peers, modes=MODES, metrics=MultiGoal(task_flags, n_goals=4, n_orders_from=7), paper=paper,
+                peers=peers, modes=modes, metrics=MultiGoal(task_flags, n_goals=4, n_orders_from=7), paper=paper,
                 paper_source=PAPER_SOURCE, target=3.0, ablations=ABLATIONS, inference_ablations=REPLAN,
                 notes=f"Episodes of {KITCHEN_EPISODE_LENGTH} steps, recording and evaluation alike (the env's "
                       "default 280 would cut 5 % of the expert's 4-task episodes short).")
 
 
 SPECS = {
-    "kitchen_state": spec("kitchen_state", KITCHEN_SPLIT_STATE, PEERS, PAPER, "Franka Kitchen, state"),
-    "kitchen_image": spec("kitchen_image", "pixels_state", IMAGE_PEERS, PAPER_IMAGE,
+    "kitchen_state": spec("kitchen_state", KITCHEN_SPLIT_STATE, PEERS, MODES, PAPER, "Franka Kitchen, state"),
+    "kitchen_image": spec("kitchen_image", "pixels_state", IMAGE_PEERS, IMAGE_MODES, PAPER_IMAGE,
                           "Franka Kitchen, image (112x112 camera + 30-d state)"),
 }
 

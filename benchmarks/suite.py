@@ -507,7 +507,7 @@ def results_name(spec: Spec, mode: str, peers: list[str]) -> str:
 
 
 def main(specs: dict[str, Spec], doc: str) -> None:
-    modes = next(iter(specs.values())).modes
+    modes = {name: mode for spec in specs.values() for name, mode in spec.modes.items()}  # --<mode> flags
     parser = harness.mode_parser(doc, modes)
     parser.add_argument("--setting", choices=list(specs), default=next(iter(specs)))
     parser.add_argument("--peers", nargs="+", help="a part of the benchmark (default: every peer)")
@@ -519,6 +519,8 @@ def main(specs: dict[str, Spec], doc: str) -> None:
     parser.add_argument("--record-only", action="store_true", help="record the demonstrations and stop")
     args = parser.parse_args()
     spec = specs[args.setting]
+    if args.mode not in spec.modes:
+        raise SystemExit(f"--{args.mode}: {spec.name} has the modes {[f'--{name}' for name in spec.modes]}")
     budget = harness.resolve_mode(args, spec.modes)
     peers = args.peers or list(spec.peers)
     known = [*spec.peers, *spec.ablations, *spec.inference_ablations]

@@ -250,6 +250,19 @@ def test_an_ablation_trains_as_its_peer_with_its_flags_and_alone_writes_its_own_
     assert results_name(spec, "quick", ["quest_vqbet_obs1"]) == "kitchen_state_quest_vqbet_obs1"
 
 
+def test_a_setting_is_run_in_its_own_modes_and_refuses_anothers(tmp_path):
+    """Image Kitchen has a capped budget of its own; `--long`, the state setting's, is refused for it by name
+    before anything is recorded."""
+    sys.path.insert(0, str(BENCHMARKS))
+    import kitchen
+
+    assert kitchen.SPECS["kitchen_image"].modes["quick"].demos < kitchen.SPECS["kitchen_state"].modes["quick"].demos
+    proc = subprocess.run([sys.executable, str(BENCHMARKS / "kitchen.py"), "--setting", "kitchen_image", "--long",
+                           "--work-dir", str(tmp_path / "work")], capture_output=True, text=True, timeout=300)
+    assert proc.returncode != 0 and "--long: kitchen_image has the modes ['--quick']" in proc.stderr
+    assert not (tmp_path / "work").exists()
+
+
 def test_the_quickstart_benchmark_reads_the_scripts_own_defaults_and_stage_times():
     """benchmarks/quickstart.py measures scripts/quickstart.sh as shipped: it reads the settings from the script's
     `NAME=${NAME:-default}` lines and the wall times from the lines its `stage` function prints."""
