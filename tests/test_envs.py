@@ -112,11 +112,16 @@ def test_goal_orders_read_off_the_reached_flags():
     episodes = np.array([0, 0, 0, 0, 1, 1])
     assert orders_from_flags(flags, episodes, [4, 1]) == [[1, 3, 0, 2], [2]]
     assert orders_from_flags(flags, episodes, [3, 1]) == [[1, 3, 0], [2]]
-    # A last goal that the flags cannot show: the only one left, else the nearest at the last frame, else unknown.
+    # A last goal that the flags cannot show: the only one left, else the one that came nearest over the episode
+    # (as a fraction of its first distance), else unknown.
     assert orders_from_flags(flags, episodes, [4, 2]) == [[1, 3, 0, 2], [2]]
     distances = np.ones((6, 4))
     distances[5, 3] = 0.1
     assert orders_from_flags(flags, episodes, [4, 2], distances) == [[1, 3, 0, 2], [2, 3]]
+    # Kitchen: goal 0 (a door swinging shut) worked on from 3.0 to 1.3, goal 1 never touched at 1.2.
+    distances = np.array([[9, 9, 9, 9], [9, 9, 9, 9], [9, 9, 9, 9], [9, 9, 9, 9],
+                          [3.0, 1.2, 5.0, 4.0], [1.3, 1.2, 0.5, 4.0]])
+    assert orders_from_flags(flags, episodes, [4, 2], distances) == [[1, 3, 0, 2], [2, 0]]
 
 
 # --- the envs through make_env ---------------------------------------------------------------------------------

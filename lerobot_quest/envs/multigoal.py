@@ -99,8 +99,10 @@ def orders_from_flags(flags: np.ndarray, episode_index: np.ndarray, reached: Seq
 
     The goal that ends an episode never shows in a flag (the step that reaches it returns no observation that is
     recorded), so when `reached[i]` (the episode's goal count, e.g. its summed reward) says one more goal was
-    reached than the flags show, the goal left is appended: the only one, or the one nearest at the episode's last
-    frame by `distances` ((T, n_goals), each goal's distance to being reached); without them the order stops short.
+    reached than the flags show, the goal left is appended: the only one, or by `distances` ((T, n_goals), each
+    goal's distance to being reached) the one that came nearest over the episode as a fraction of its distance at
+    the first frame; without them the order stops short. (Not the nearest at the last frame: a Kitchen microwave
+    door swings most of its way in the last step, and a slide cabinet never touched starts nearer its threshold.)
     """
     flags, episode_index = np.asarray(flags) > 0.5, np.asarray(episode_index)
     n_goals = flags.shape[1]
@@ -111,8 +113,12 @@ def orders_from_flags(flags: np.ndarray, episode_index: np.ndarray, reached: Seq
         first = {g: int(np.flatnonzero(steps[:, g])[0]) for g in range(n_goals) if steps[:, g].any()}
         order = sorted(first, key=lambda g: (first[g], g))[:count]
         missing = [g for g in range(n_goals) if g not in order]
-        if count == len(order) + 1 and (len(missing) == 1 or distances is not None):
-            order.append(min(missing, key=lambda g: distances[rows[-1], g]) if len(missing) > 1 else missing[0])
+        if count == len(order) + 1 and len(missing) == 1:
+            order.append(missing[0])
+        elif count == len(order) + 1 and distances is not None:
+            start, end = np.asarray(distances[rows[0]]), np.asarray(distances[rows[-1]])
+            progress = (start - end) / np.maximum(start, 1e-9)
+            order.append(max(missing, key=lambda g: progress[g]))
         orders.append(order)
     return orders
 
