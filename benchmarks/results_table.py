@@ -247,6 +247,12 @@ def quickstart(files: list[dict]) -> Cells:
                f"{stages}), peak memory {result['peak_rss_gb']:.2f} GB.")
 
 
+# The meta fields of a benchmarks/suite.py results file that make its budget (a row's files must agree on them), with
+# the value of a file older than the field.
+BUDGET = {"demos": None, "epochs": None, "tokenizer_epochs": None, "batch_size": None, "episodes": None, "shots": 0,
+          "finetune_epochs": 0}
+
+
 @dataclass(frozen=True)
 class SuiteColumns:
     """What a benchmarks/suite.py row shows of its results file (and of its further files' ablations)."""
@@ -257,6 +263,7 @@ class SuiteColumns:
     found: dict[str, tuple[dict, dict]]  # the further files' peers and ablations -> (their file, their aggregate)
     shown: Callable[[dict], str]  # an aggregate's cell
     cells: dict[str, str]  # our columns
+    lerobot: dict[str, dict]  # LeRobot's peers measured, in the first file or a further one -> their aggregate
     best: str | None  # LeRobot's best peer by the headline number (None: none was run)
     missing: list[str]  # the peers measured nowhere
     stood_in: dict[str, dict]  # the stand-ins used: ablation -> aggregate
@@ -267,9 +274,16 @@ def suite_columns(files: list[dict], key: str, digits: int,
                   stand_ins: dict[str, tuple[str, str]]) -> SuiteColumns:
     """A row's columns of ours from its first file's `summary` (`key` its headline number, shown to `digits`), a
     column it lacks from the ablation `stand_ins` names (column -> (ablation, what it changes)) where one of the
-    row's further files has it."""
+    row's further files has it; LeRobot's peers from the first file, else from a further one (a peer trained in a
+    call of its own). Every file must have been measured at the first's budget."""
     data, *ablations = files
     summary = data["summary"]
+    for other in ablations:
+        theirs, ours = ({field: f["meta"].get(field, older) for field, older in BUDGET.items()} for f in (other, data))
+        differ = [f"{field} {theirs[field]!r} (not {ours[field]!r})" for field in BUDGET if theirs[field] != ours[field]]
+        if differ:
+            raise ValueError(f"{other['file']} was measured at another budget than {data['file']}: "
+                             + "; ".join(differ))
     found = {peer: (f, runs) for f in ablations for peer, runs in f["summary"].items()}
     used = {column: ablation for column, (ablation, _) in stand_ins.items()
             if column not in summary and ablation in found}
@@ -285,14 +299,17 @@ def suite_columns(files: list[dict], key: str, digits: int,
             return shown(found[used[column]][1]) + (f" ({change})" if change else "")
         return NONE
 
-    lerobot = [peer for peer in ("diffusion", "act") if peer in summary]
+    lerobot = {peer: summary[peer] if peer in summary else found[peer][1] for peer in ("diffusion", "act")
+               if peer in summary or peer in found}
     sources = [f"{column}: `{found[ablation][0]['file']}`, the `{ablation}` ablation"
                for column, ablation in used.items()]
+    sources += [f"{peer}: `{found[peer][0]['file']}`" for peer in lerobot if peer not in summary]
     return SuiteColumns(
         file=data["file"], meta=data["meta"], summary=summary, found=found, shown=shown,
-        cells={column: cell(column) for column in ("quest", "quest_offset", "quest_vqbet")},
-        best=max(lerobot, key=lambda peer: summary[peer][key], default=None),
-        missing=[peer for peer in ("quest", "quest_vqbet", "diffusion", "act") if peer not in {*summary, *used}],
+        cells={column: cell(column) for column in ("quest", "quest_offset", "quest_vqbet")}, lerobot=lerobot,
+        best=max(lerobot, key=lambda peer: lerobot[peer][key], default=None),
+        missing=[peer for peer in ("quest", "quest_vqbet", "diffusion", "act")
+                 if peer not in {*summary, *used, *lerobot}],
         stood_in={ablation: found[ablation][1] for ablation in used.values()},
         note=f" {'; '.join(sources)}, at the same budget and evaluation episodes." if sources else "")
 
@@ -314,13 +331,15 @@ def multigoal(unit: str, paper_epochs: int, paper_demos: str | None, what: str,
         mentioned = [f"`{ablation}` ({change}) {row.shown(row.found[ablation][1])}"
                      for ablation, change in mentions.items() if ablation in row.found]
         return Cells(
-            **row.cells, peer=f"{row.best} {row.summary[row.best]['goals']:.2f}" if row.best else NONE,
+            **row.cells, peer=f"{row.best} {row.lerobot[row.best]['goals']:.2f}" if row.best else NONE,
             budget=f"{meta['epochs']} of {paper_epochs:,} epochs, {meta['demos']}"
                    + (f" of {paper_demos} demos" if paper_demos else " demos"),
             seeds=f"{len(meta['trained_seeds'])} × {meta['episodes']}",
             note=f"`{row.file}`: expected {unit} completed of 4, {what}; mean ± std over the seeds a file "
                  "trained (the seeds column: the presets')."
                  + row.note
+                 + (f" LeRobot's peers: {', '.join(f'{peer} {row.shown(agg)}' for peer, agg in row.lerobot.items())}."
+                    if len(row.lerobot) > 1 else "")
                  + (f" Ablations at the same budget ([every run](docs/benchmarks/kitchen_ant.md#every-run)): "
                     f"{', '.join(mentioned)}." if mentioned else "")
                  + (f" Not run yet: {', '.join(row.missing)}." if row.missing else ""))
@@ -350,7 +369,7 @@ def task_success(paper_demos: int, paper_epochs: int, what: str,
             budget = (f"{meta['shots']} shots a task, {meta['finetune_epochs']} of {paper_finetune_epochs} fine-tuning "
                       f"epochs, {evaluated} tasks; pretrained on {budget}")
         return Cells(
-            **row.cells, peer=f"{row.best} {row.shown(row.summary[row.best])}" if row.best else NONE, budget=budget,
+            **row.cells, peer=f"{row.best} {row.shown(row.lerobot[row.best])}" if row.best else NONE, budget=budget,
             seeds=f"{len(meta['trained_seeds'])} × {evaluated} tasks × {meta['episodes']}",
             note=f"`{row.file}`: success % (the env's own), the mean over {evaluated} tasks, {what}; per "
                  f"task: {per_task}." + row.note + (f" Not run yet: {', '.join(row.missing)}." if row.missing else ""))
@@ -378,7 +397,7 @@ ROWS = (
     Row("[Replanning `select_action`, batch 1](docs/benchmarks/speed.md)", ("speed.json",), replanning),
     Row("[Kitchen, state](docs/benchmarks/kitchen_ant.md) (tasks of 4)",
         ("kitchen_state.json", "kitchen_state_quest_offset.json", "kitchen_state_quest_vqbet_lr10x.json",
-         "kitchen_state_quest_offset_replan16.json"),
+         "kitchen_state_quest_offset_replan16.json", "kitchen_state_diffusion_seed0.json"),
         multigoal("tasks", 1000, "566", "our expert's demonstrations (the paper: 566 human ones), the 30 joint "
                   "positions split robot / objects", {"quest_offset": ("quest_offset", "")},
                   {"quest_vqbet_lr10x": "the prior's learning rate 10x the paper's",

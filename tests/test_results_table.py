@@ -77,3 +77,26 @@ def test_a_transfer_file_read_without_the_papers_fine_tuning_epochs_is_refused_n
     read = results_table.task_success(50, 120, "what was recorded")
     with pytest.raises(ValueError, match=f"{name}.*paper_finetune_epochs"):
         read(files)
+
+
+def test_a_lerobot_peer_of_a_further_file_counts_and_a_further_file_at_another_budget_is_refused():
+    """A LeRobot peer trained in a call of its own (its own results file) competes for the best-peer cell and is
+    named in the note; a file measured at another budget than the row's first cannot stand beside it."""
+    sys.path.insert(0, str(SCRIPT.parent))
+    import results_table
+
+    def loaded(name: str) -> dict:
+        return {"file": name, **json.loads((SCRIPT.parent / "results" / name).read_text())}
+
+    first, diffusion = loaded("kitchen_state.json"), loaded("kitchen_state_diffusion_seed0.json")
+    read = results_table.multigoal("tasks", 1000, "566", "what was recorded")
+    assert "Not run yet: diffusion" in read([first]).note
+    both = read([first, diffusion])
+    assert "Not run yet" not in both.note and "diffusion: `kitchen_state_diffusion_seed0.json`" in both.note
+    assert both.peer.startswith("act ") and "LeRobot's peers: diffusion 0.68, act 0.98" in both.note
+    diffusion["summary"]["diffusion"]["goals"] = 3.5
+    assert read([first, diffusion]).peer == "diffusion 3.50"
+    diffusion["meta"]["epochs"] = 30
+    with pytest.raises(ValueError, match="kitchen_state_diffusion_seed0.json was measured at another budget than "
+                                         "kitchen_state.json: epochs 30 \\(not 10\\)"):
+        read([first, diffusion])
